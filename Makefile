@@ -1,0 +1,26 @@
+# The two commands a user needs: `make demo` and `make test`. Both depend on `make setup`.
+SHELL := /bin/bash
+PYTHON ?= python3.11
+VENV := .venv
+PY := $(VENV)/bin/python
+PIP := $(PY) -m pip
+STAMP := $(VENV)/.setup-done
+
+.PHONY: setup demo test clean-venv
+
+setup: $(STAMP)
+
+# The stamp depends on the files that define the install, so editing them re-runs setup;
+# otherwise a second `make setup` does nothing.
+$(STAMP): requirements/constraints.txt requirements/build.txt requirements/mmcv.txt requirements/runtime.txt setup.py tools/check_install.py
+	@bash tools/setup_env.sh "$(PYTHON)" "$(VENV)"
+	@touch $(STAMP)
+
+test: setup
+	$(PY) -m pytest tests -q -p no:cacheprovider
+
+demo: setup
+	$(PY) tools/demo.py
+
+clean-venv:
+	rm -rf $(VENV)

@@ -1,0 +1,5 @@
+"""MVSDet plugin for mmdet3d. Importing it registers every module and applies stack fixes."""
+from . import engine  # noqa: F401  (compatibility fixes first: they patch the stack)
+from . import datasets, evaluation, models  # noqa: F401
+
+__version__ = '0.1.0'

@@ -1,0 +1,74 @@
+"""Fixes for known incompatibilities of the pinned stack, applied once when ``mvsdet`` is imported.
+
+Each fix is made where the fault lives, so every caller (Runner, tools, user code) benefits:
+
+* mmengine 0.10.7 loads checkpoints with ``torch.load`` and torch >= 2.6 defaults to
+  ``weights_only=True``, which rejects the numpy arrays and mmengine objects that mmengine itself
+  saves (meta, message hub). We re-register mmengine's local-file checkpoint scheme with a loader
+  that passes ``weights_only=False`` (a checkpoint written by this stack is trusted like the
+  configs that name it).
+* mmdet 3.3.0's ``FocalLoss`` falls back on CPU to a one-hot path that crashes on the background
+  label -1 (the CUDA kernel treats any label outside ``[0, C)`` as background). We map negative
+  labels to the background index ``C`` on that path only, which is exactly the CUDA semantics.
+* mmdet3d's IndoorMetric fails on numpy >= 2.4; we refuse to run there with a clear message
+  (requirements pin numpy < 2 because nuscenes-devkit needs it anyway).
+"""
+import functools
+import os.path as osp
+
+import numpy as np
+import torch
+
+_APPLIED = False
+
+
+def _check_numpy():
+    major, minor = (int(x) for x in np.__version__.split('.')[:2])
+    if (major, minor) >= (2, 4):
+        raise ImportError(
+            f'mvsdet: numpy {np.__version__} is installed, but mmdet3d 1.4.0 IndoorMetric fails on '
+            'numpy >= 2.4 (and nuscenes-devkit needs numpy < 2). Install numpy>=1.24,<2 '
+            '(`make setup` does).')
+
+
+def _patch_checkpoint_loading():
+    from mmengine.runner.checkpoint import CheckpointLoader
+
+    def load_from_local_trusted(filename, map_location):
+        filename = osp.expanduser(filename)
+        if not osp.isfile(filename):
+            raise FileNotFoundError(f'checkpoint file {filename} does not exist')
+        return torch.load(filename, map_location=map_location, weights_only=False)
+
+    # '' is mmengine's catch-all scheme for local paths.
+    CheckpointLoader.register_scheme(prefixes='', force=True)(load_from_local_trusted)
+
+
+def _patch_cpu_focal_loss():
+    from mmdet.models.losses.focal_loss import FocalLoss
+
+    original = FocalLoss.forward
+    if getattr(original, '_mvsdet_patched', False):
+        return
+
+    @functools.wraps(original)
+    def forward(self, pred, target, *args, **kwargs):
+        on_cpu_path = not (torch.cuda.is_available() and pred.is_cuda)
+        if (on_cpu_path and self.use_sigmoid and pred.dim() == 2 and target.dim() == 1
+                and not target.is_floating_point()):
+            target = torch.where(target < 0, torch.full_like(target, pred.size(1)), target)
+        return original(self, pred, target, *args, **kwargs)
+
+    forward._mvsdet_patched = True
+    FocalLoss.forward = forward
+
+
+def apply():
+    """Apply every fix once (idempotent)."""
+    global _APPLIED
+    if _APPLIED:
+        return
+    _check_numpy()
+    _patch_checkpoint_loading()
+    _patch_cpu_focal_loss()
+    _APPLIED = True

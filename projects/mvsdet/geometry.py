@@ -1,0 +1,202 @@
+"""Camera and projection math: the one copy used by the renderer, datasets, models and tools.
+
+Conventions (shared by ScanNet, ARKitScenes and SynthRooms):
+  * camera frame is OpenCV's: x right, y down, z forward (depth = z of the camera-frame point);
+  * ``cam2world`` (..., 4, 4) maps camera points into the world (for the model: the axis-aligned
+    frame, z up, metres); ``K`` (..., 3, 3) maps camera points to pixels, pixel centres at
+    integer coordinates (u = column, v = row);
+  * a ``projection`` (..., 3, 4) = K @ world2cam[:3] maps world points to (u*d, v*d, d).
+
+All functions take torch tensors and broadcast over leading batch dimensions.
+"""
+from typing import Tuple
+
+import numpy as np
+import torch
+
+
+def invert_rigid(T: torch.Tensor) -> torch.Tensor:
+    """Inverse of rigid transforms. T (..., 4, 4) -> (..., 4, 4), exact for [R|t] (no matrix inverse)."""
+    R = T[..., :3, :3]
+    t = T[..., :3, 3:]
+    Rt = R.transpose(-1, -2)
+    out = torch.zeros_like(T)
+    out[..., :3, :3] = Rt
+    out[..., :3, 3:] = -Rt @ t
+    out[..., 3, 3] = 1
+    return out
+
+
+def camera_centers(cam2world: torch.Tensor) -> torch.Tensor:
+    """Camera centres in the world. cam2world (..., 4, 4) -> (..., 3)."""
+    return cam2world[..., :3, 3]
+
+
+def scale_intrinsics(K: torch.Tensor, sx: float, sy: float) -> torch.Tensor:
+    """Intrinsics for an image resized by (sx, sy) (new = old * s). K (..., 3, 3) -> (..., 3, 3).
+
+    With pixel centres at integer coordinates, a resize maps u -> (u + 0.5) * sx - 0.5, so the
+    principal point moves by 0.5 * (s - 1) besides scaling.
+    """
+    K = K.clone()
+    K[..., 0, 0] *= sx
+    K[..., 0, 1] *= sx
+    K[..., 0, 2] = (K[..., 0, 2] + 0.5) * sx - 0.5
+    K[..., 1, 1] *= sy
+    K[..., 1, 2] = (K[..., 1, 2] + 0.5) * sy - 0.5
+    return K
+
+
+def projection_matrices(K: torch.Tensor, cam2world: torch.Tensor) -> torch.Tensor:
+    """World -> pixel projections. K (..., 3, 3), cam2world (..., 4, 4) -> (..., 3, 4)."""
+    return K @ invert_rigid(cam2world)[..., :3, :]
+
+
+def project_points(points: torch.Tensor, projection: torch.Tensor,
+                   eps: float = 1e-6) -> Tuple[torch.Tensor, torch.Tensor]:
+    """Project world points into views.
+
+    Args:
+        points: (P, 3) world points.
+        projection: (N, 3, 4) from :func:`projection_matrices`.
+    Returns:
+        uv (N, P, 2) pixel coordinates (u = column, v = row), depth (N, P) camera z. Points with
+        depth <= eps get uv from a clamped depth; callers mask them with ``depth > 0``.
+    """
+    hom = projection[:, :, :3] @ points.T.unsqueeze(0) + projection[:, :, 3:]  # (N, 3, P)
+    depth = hom[:, 2]
+    uv = hom[:, :2] / depth.clamp(min=eps).unsqueeze(1)
+    return uv.transpose(1, 2), depth
+
+
+def pixel_grid(h: int, w: int, dtype=torch.float32, device=None) -> torch.Tensor:
+    """Homogeneous pixel centres. -> (3, h*w) rows (u, v, 1), row-major over (v, u)."""
+    v, u = torch.meshgrid(torch.arange(h, dtype=dtype, device=device),
+                          torch.arange(w, dtype=dtype, device=device), indexing='ij')
+    return torch.stack([u.reshape(-1), v.reshape(-1), torch.ones(h * w, dtype=dtype,
+                                                                 device=device)])
+
+
+def pixel_rays(K: torch.Tensor, cam2world: torch.Tensor, h: int,
+               w: int) -> Tuple[torch.Tensor, torch.Tensor]:
+    """World-space rays through pixel centres.
+
+    Args:
+        K (N, 3, 3), cam2world (N, 4, 4).
+    Returns:
+        origins (N, 3) and directions (N, h*w, 3), scaled so that the camera-frame z of each
+        direction is 1 (a point at depth d is origin + d * direction).
+    """
+    q = pixel_grid(h, w, K.dtype, K.device)  # (3, P)
+    dirs_cam = torch.linalg.solve(K, q.unsqueeze(0).expand(K.shape[0], -1, -1))  # (N, 3, P)
+    dirs_cam = dirs_cam / dirs_cam[:, 2:3]
+    dirs = cam2world[:, :3, :3] @ dirs_cam
+    return cam2world[:, :3, 3], dirs.transpose(1, 2)
+
+
+def depth_to_points(depth: torch.Tensor, K: torch.Tensor, cam2world: torch.Tensor) -> torch.Tensor:
+    """Back-project depth maps. depth (N, h, w), K (N, 3, 3), cam2world (N, 4, 4) -> (N, h, w, 3)."""
+    N, h, w = depth.shape
+    o, d = pixel_rays(K, cam2world, h, w)
+    pts = o[:, None] + d * depth.reshape(N, -1, 1)
+    return pts.reshape(N, h, w, 3)
+
+
+def depth_to_ray_distance(depth: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
+    """Camera z-depth -> Euclidean distance along each pixel's ray. depth (N, h, w), K (N, 3, 3)."""
+    N, h, w = depth.shape
+    q = pixel_grid(h, w, K.dtype, K.device)
+    dirs = torch.linalg.solve(K, q.unsqueeze(0).expand(N, -1, -1))
+    norm = (dirs / dirs[:, 2:3]).norm(dim=1)  # (N, P)
+    return depth * norm.reshape(N, h, w)
+
+
+def nearest_views(cam2world: torch.Tensor, k: int) -> torch.Tensor:
+    """The k nearest other views of each view by camera-centre distance.
+
+    cam2world (N, 4, 4) -> long (N, min(k, N-1)); ties broken by index. With N = 1 the result has
+    zero columns and callers fall back to a single-view cost (see MVSNeck).
+    """
+    c = camera_centers(cam2world)
+    N = c.shape[0]
+    k = min(k, N - 1)
+    dist = torch.cdist(c[None].double(), c[None].double())[0]
+    dist.fill_diagonal_(float('inf'))
+    # stable sort: equal distances keep index order, so the choice is deterministic
+    return torch.sort(dist, dim=1, stable=True).indices[:, :k]
+
+
+def plane_sweep_grid(K_ref: torch.Tensor, K_src: torch.Tensor, ref2src: torch.Tensor,
+                     depths: torch.Tensor, h: int, w: int) -> torch.Tensor:
+    """Sampling grid that warps source features onto fronto-parallel planes of the reference view.
+
+    For reference pixel q and plane depth d_m the source pixel is
+    K_src [R|t]_{ref->src} (d_m K_ref^-1 q) (the planar homography of each plane).
+
+    Args:
+        K_ref (V, 3, 3), K_src (V, S, 3, 3): intrinsics at the feature-map resolution.
+        ref2src (V, S, 4, 4): reference-camera -> source-camera transforms.
+        depths (M,) or (V, M, h, w): plane depths (per-pixel depths allow offsets).
+    Returns:
+        grid (V, S, M, h, w, 2) in grid_sample's normalised [-1, 1] coordinates
+        (align_corners=True), and a validity mask (V, S, M, h, w) for points in front of the source.
+    """
+    V, S = K_src.shape[:2]
+    q = pixel_grid(h, w, K_ref.dtype, K_ref.device)  # (3, P)
+    rays = torch.linalg.solve(K_ref, q.unsqueeze(0).expand(V, -1, -1))  # (V, 3, P), z = 1
+    if depths.dim() == 1:
+        d = depths.view(1, -1, 1).expand(V, -1, h * w)
+    else:
+        d = depths.reshape(V, depths.shape[1], h * w)
+    M = d.shape[1]
+    pts = rays.unsqueeze(1) * d.unsqueeze(2)  # (V, M, 3, P)
+    R = ref2src[..., :3, :3]  # (V, S, 3, 3)
+    t = ref2src[..., :3, 3:]
+    cam = R.unsqueeze(2) @ pts.unsqueeze(1) + t.unsqueeze(2)  # (V, S, M, 3, P)
+    pix = K_src.unsqueeze(2) @ cam
+    z = pix[:, :, :, 2]
+    valid = z > 1e-6
+    uv = pix[:, :, :, :2] / z.clamp(min=1e-6).unsqueeze(3)
+    gx = uv[:, :, :, 0] / max(w - 1, 1) * 2 - 1
+    gy = uv[:, :, :, 1] / max(h - 1, 1) * 2 - 1
+    grid = torch.stack([gx, gy], dim=-1).reshape(V, S, M, h, w, 2)
+    return grid, valid.reshape(V, S, M, h, w)
+
+
+def voxel_centers(origin: torch.Tensor, n_voxels, voxel_size) -> torch.Tensor:
+    """Voxel centres of a grid centred on ``origin``. origin (3,) -> (3, X, Y, Z).
+
+    Matches mmdet3d's ImVoxelNet: ``n_voxels * voxel_size`` metres, centred at origin.
+    """
+    n = torch.as_tensor(n_voxels, device=origin.device)
+    size = torch.as_tensor(voxel_size, dtype=origin.dtype, device=origin.device)
+    axes = [(torch.arange(int(n[i]), dtype=origin.dtype, device=origin.device) - (n[i] - 1) / 2)
+            * size[i] + origin[i] for i in range(3)]
+    return torch.stack(torch.meshgrid(*axes, indexing='ij'))
+
+
+def is_rotation(R: np.ndarray, tol: float = 1e-3) -> bool:
+    """True when R (3, 3) is a proper rotation (orthonormal, det +1) within ``tol``."""
+    R = np.asarray(R, dtype=np.float64)
+    return bool(np.all(np.isfinite(R)) and np.abs(R @ R.T - np.eye(3)).max() < tol
+                and abs(np.linalg.det(R) - 1) < tol)
+
+
+def yaw_rotation(yaw: torch.Tensor) -> torch.Tensor:
+    """Rotations about +z. yaw (...,) -> (..., 3, 3)."""
+    c, s = torch.cos(yaw), torch.sin(yaw)
+    z, o = torch.zeros_like(yaw), torch.ones_like(yaw)
+    return torch.stack([c, -s, z, s, c, z, z, z, o], -1).reshape(*yaw.shape, 3, 3)
+
+
+def look_at(eye: torch.Tensor, target: torch.Tensor, up: torch.Tensor = None) -> torch.Tensor:
+    """OpenCV-convention camera-to-world poses looking from eye to target. (..., 3) -> (..., 4, 4)."""
+    if up is None:
+        up = torch.tensor([0., 0., 1.], dtype=eye.dtype, device=eye.device).expand_as(eye)
+    z = torch.nn.functional.normalize(target - eye, dim=-1)
+    x = torch.nn.functional.normalize(torch.cross(z, -up, dim=-1), dim=-1)
+    y = torch.cross(z, x, dim=-1)
+    T = torch.zeros(*eye.shape[:-1], 4, 4, dtype=eye.dtype, device=eye.device)
+    T[..., :3, 0], T[..., :3, 1], T[..., :3, 2], T[..., :3, 3] = x, y, z, eye
+    T[..., 3, 3] = 1
+    return T
