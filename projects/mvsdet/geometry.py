@@ -194,7 +194,7 @@ def look_at(eye: torch.Tensor, target: torch.Tensor, up: torch.Tensor = None) ->
     if up is None:
         up = torch.tensor([0., 0., 1.], dtype=eye.dtype, device=eye.device).expand_as(eye)
     z = torch.nn.functional.normalize(target - eye, dim=-1)
-    x = torch.nn.functional.normalize(torch.cross(z, -up, dim=-1), dim=-1)
+    x = torch.nn.functional.normalize(torch.cross(z, up, dim=-1), dim=-1)
     y = torch.cross(z, x, dim=-1)
     T = torch.zeros(*eye.shape[:-1], 4, 4, dtype=eye.dtype, device=eye.device)
     T[..., :3, 0], T[..., :3, 1], T[..., :3, 2], T[..., :3, 3] = x, y, z, eye

@@ -1,0 +1,65 @@
+"""Dataset preparation: SynthRooms generation and the ScanNet / ARKitScenes converters.
+
+  python tools/create_data.py synthrooms --out-dir DIR --split NAME --num-scenes N
+         --views-per-scene V --seed S [--boxes aligned|oriented] [--image-size 240x320]
+  python tools/create_data.py scannet --root DIR --out-dir OUT --split NAME --split-file FILE
+         [--frames-per-scene 300]
+  python tools/create_data.py arkitscenes --root DIR --out-dir OUT --split train|val
+         [--frames-per-scene N]
+"""
+import argparse
+import sys
+import time
+
+
+def _size(s):
+    try:
+        h, w = (int(x) for x in s.lower().split('x'))
+        assert h > 0 and w > 0
+        return h, w
+    except Exception:  # noqa: BLE001
+        raise argparse.ArgumentTypeError(f'--image-size expects HxW, e.g. 240x320, got {s!r}')
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    sub = p.add_subparsers(dest='dataset', required=True)
+    s = sub.add_parser('synthrooms', help='generate the embedded SynthRooms benchmark')
+    s.add_argument('--out-dir', required=True)
+    s.add_argument('--split', required=True)
+    s.add_argument('--num-scenes', type=int, required=True)
+    s.add_argument('--views-per-scene', type=int, required=True)
+    s.add_argument('--seed', type=int, required=True)
+    s.add_argument('--boxes', choices=['aligned', 'oriented'], default='aligned')
+    s.add_argument('--image-size', type=_size, default=(240, 320))
+    s.add_argument('--workers', type=int, default=2)
+    s.add_argument('--overwrite', action='store_true')
+    for name in ('scannet', 'arkitscenes'):
+        c = sub.add_parser(name, help=f'convert the {name} release layout')
+        c.add_argument('--root', required=True)
+        c.add_argument('--out-dir', required=True)
+        c.add_argument('--split', required=True)
+        if name == 'scannet':
+            c.add_argument('--split-file', required=True)
+            c.add_argument('--frames-per-scene', type=int, default=300)
+        else:
+            c.add_argument('--frames-per-scene', type=int, default=None)
+        c.add_argument('--overwrite', action='store_true')
+    a = p.parse_args(argv)
+    t0 = time.time()
+    if a.dataset == 'synthrooms':
+        from mvsdet.data_tools.synthrooms import create_split
+        out = create_split(a.out_dir, a.split, a.num_scenes, a.views_per_scene, a.seed, a.boxes,
+                           a.image_size, a.workers, a.overwrite)
+    elif a.dataset == 'scannet':
+        from mvsdet.data_tools.scannet import convert_scannet
+        out = convert_scannet(a.root, a.out_dir, a.split, a.split_file, a.frames_per_scene,
+                              a.overwrite)
+    else:
+        from mvsdet.data_tools.arkitscenes import convert_arkitscenes
+        out = convert_arkitscenes(a.root, a.out_dir, a.split, a.frames_per_scene, a.overwrite)
+    print(f'wrote {out} in {time.time() - t0:.1f}s')
+
+
+if __name__ == '__main__':
+    sys.exit(main())
