@@ -5,6 +5,9 @@ import pytest
 import torch
 
 import mvsdet  # noqa: F401  (registers modules, applies stack fixes)
+from mmengine.registry import init_default_scope
+
+init_default_scope('mmdet3d')  # as every config does (default_scope)
 
 # Tests are deterministic and fast on 2 cores.
 torch.set_num_threads(min(2, os.cpu_count() or 1))

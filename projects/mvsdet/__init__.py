@@ -3,3 +3,10 @@ from . import engine  # noqa: F401  (compatibility fixes first: they patch the s
 from . import datasets, evaluation, models  # noqa: F401
 
 __version__ = '0.1.0'
+
+# What `make setup` checks is registered (tools/check_install.py).
+EXPECTED_DATASETS = ['MultiViewDet3DDataset']
+EXPECTED_TRANSFORMS = ['MultiViewSampleViews', 'LoadMultiViewImages', 'MultiViewResizePad',
+                       'VolumeOrigin', 'PackMultiViewInputs']
+EXPECTED_MODELS = ['MultiViewDataPreprocessor']
+EXPECTED_METRICS = []
