@@ -42,11 +42,25 @@ def main(argv=None):
         if name == 'scannet':
             c.add_argument('--split-file', required=True)
             c.add_argument('--frames-per-scene', type=int, default=300)
+            c.add_argument('--label-map', default=None,
+                           help='scannetv2-labels.combined.tsv (default: ROOT/...)')
+            c.add_argument('--image-size', type=_size, default=(480, 640),
+                           help='written colour/depth size (default 480x640)')
         else:
             c.add_argument('--frames-per-scene', type=int, default=None)
         c.add_argument('--overwrite', action='store_true')
     a = p.parse_args(argv)
     t0 = time.time()
+    try:
+        out = _run(a)
+    except (FileExistsError, FileNotFoundError, ValueError, KeyError) as e:
+        print(f'create_data.py: error: {e}', file=sys.stderr)
+        return 2
+    print(f'wrote {out} in {time.time() - t0:.1f}s')
+    return 0
+
+
+def _run(a):
     if a.dataset == 'synthrooms':
         from mvsdet.data_tools.synthrooms import create_split
         out = create_split(a.out_dir, a.split, a.num_scenes, a.views_per_scene, a.seed, a.boxes,
@@ -54,11 +68,11 @@ def main(argv=None):
     elif a.dataset == 'scannet':
         from mvsdet.data_tools.scannet import convert_scannet
         out = convert_scannet(a.root, a.out_dir, a.split, a.split_file, a.frames_per_scene,
-                              a.overwrite)
+                              a.overwrite, a.label_map, a.image_size)
     else:
         from mvsdet.data_tools.arkitscenes import convert_arkitscenes
         out = convert_arkitscenes(a.root, a.out_dir, a.split, a.frames_per_scene, a.overwrite)
-    print(f'wrote {out} in {time.time() - t0:.1f}s')
+    return out
 
 
 if __name__ == '__main__':
