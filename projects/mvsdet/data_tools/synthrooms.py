@@ -432,7 +432,8 @@ def build_scene(rng: np.random.Generator, boxes: str = 'aligned', min_objects: i
             if dims[0] > along - 0.4:
                 continue
             t = rng.uniform(-(along - dims[0]) / 2 + 0.1, (along - dims[0]) / 2 - 0.1)
-            inset = dims[1] / 2 + (0.0 if placement == 'mounted' else rng.uniform(0.02, 0.1))
+            # mounted objects sit on the wall (a few mm proud of it), furniture a little off it
+            inset = dims[1] / 2 + (0.008 if placement == 'mounted' else rng.uniform(0.02, 0.1))
             if wall == 0:
                 xy = np.array([-Lx / 2 + inset, t])
             elif wall == 1:

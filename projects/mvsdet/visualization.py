@@ -1,0 +1,89 @@
+"""Drawing helpers shared by tools/demo.py and tools/visualize.py: boxes projected on views and a
+bird's-eye view of a scene."""
+from typing import Sequence
+
+import cv2
+import numpy as np
+import torch
+
+from . import geometry
+
+# corner order of mmdet3d's box corners: (x0y0z0, x0y0z1, x0y1z1, x0y1z0, x1y0z0, x1y0z1, x1y1z1, x1y1z0)
+BOX_EDGES = ((0, 1), (1, 2), (2, 3), (3, 0), (4, 5), (5, 6), (6, 7), (7, 4),
+             (0, 4), (1, 5), (2, 6), (3, 7))
+
+
+def class_color(label: int):
+    """A stable, distinct BGR-free RGB colour per class index."""
+    rng = np.random.default_rng(label * 7919 + 13)
+    return tuple(int(c) for c in rng.integers(60, 256, 3))
+
+
+def draw_boxes(img: np.ndarray, corners: np.ndarray, K: np.ndarray, cam2world: np.ndarray,
+               labels: Sequence[int], names: Sequence[str] = None, scores=None,
+               thickness: int = 1) -> np.ndarray:
+    """Project 3D boxes into one view.
+
+    Args:
+        img (H, W, 3) uint8 RGB; corners (n, 8, 3) world (mmdet3d corner order); K (3, 3);
+        cam2world (4, 4); labels (n,); names: class names; scores (n,) or None.
+    Returns a copy of img with the box edges (parts behind the camera clipped away) and captions.
+    """
+    out = np.ascontiguousarray(img.copy())
+    if len(corners) == 0:
+        return out
+    proj = geometry.projection_matrices(torch.as_tensor(K, dtype=torch.float64)[None],
+                                        torch.as_tensor(cam2world, dtype=torch.float64)[None])
+    pts = torch.as_tensor(np.asarray(corners).reshape(-1, 3), dtype=torch.float64)
+    uv, d = geometry.project_points(pts, proj)
+    uv, d = uv[0].reshape(-1, 8, 2).numpy(), d[0].reshape(-1, 8).numpy()
+    for b in range(len(corners)):
+        color = class_color(int(labels[b]))
+        for i, j in BOX_EDGES:
+            if d[b, i] > 0.05 and d[b, j] > 0.05:
+                p, q = uv[b, i], uv[b, j]
+                if np.all(np.abs(np.r_[p, q]) < 1e4):
+                    cv2.line(out, tuple(int(round(x)) for x in p), tuple(int(round(x)) for x in q),
+                             color, thickness, cv2.LINE_AA)
+        if (d[b] > 0.05).all():
+            top = uv[b][np.argmin(uv[b][:, 1])]
+            text = names[int(labels[b])] if names is not None else str(int(labels[b]))
+            if scores is not None:
+                text += f' {float(scores[b]):.2f}'
+            cv2.putText(out, text, (int(top[0]), max(int(top[1]) - 3, 8)),
+                        cv2.FONT_HERSHEY_SIMPLEX, 0.33, color, 1, cv2.LINE_AA)
+    return out
+
+
+def birds_eye_view(path: str, points: np.ndarray, gt_corners: np.ndarray, gt_labels,
+                   names, pred_corners: np.ndarray = None, pred_labels=None, cams=None,
+                   title: str = '') -> None:
+    """Top view (x right, y up): scene points, GT boxes (solid), predictions (dashed), cameras."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(6, 6), dpi=110)
+    if len(points):
+        ax.scatter(points[:, 0], points[:, 1], s=0.2, c=np.clip(points[:, 2] / 2.5, 0, 1),
+                   cmap='Greys', alpha=0.5)
+    for corners, labels, style in ((gt_corners, gt_labels, '-'),
+                                   (pred_corners, pred_labels, '--')):
+        if corners is None:
+            continue
+        for c, lab in zip(corners, labels):
+            foot = c[[0, 3, 7, 4, 0], :2]  # bottom face of mmdet3d's corner order
+            col = np.array(class_color(int(lab))) / 255
+            ax.plot(foot[:, 0], foot[:, 1], style, color=col, lw=1.5)
+            if style == '-':
+                ax.text(*c[:, :2].mean(0), names[int(lab)], fontsize=6, color=col * 0.6,
+                        ha='center')
+    if cams is not None:
+        ax.plot(cams[:, 0], cams[:, 1], '.-', color='tab:red', ms=3, lw=0.5, label='cameras')
+        ax.legend(loc='upper right', fontsize=7)
+    ax.set_aspect('equal')
+    ax.set_title(title, fontsize=9)
+    ax.set_xlabel('x (m)')
+    ax.set_ylabel('y (m)')
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)

@@ -1,0 +1,131 @@
+"""`make demo`: the project's main job on the embedded SynthRooms benchmark, end to end as far as
+the code base goes today.
+
+Now: generates a small SynthRooms train/val split, loads it through the multi-view dataset and
+pipelines of the configs, measures the data's multi-view depth consistency, prints dataset
+statistics, and writes pictures (GT boxes projected on views, depth maps, a bird's-eye view).
+The detector (MVSDet) is not trained yet: no detection metric is printed until it exists.
+"""
+import argparse
+import copy
+import os
+import os.path as osp
+import sys
+import time
+
+import numpy as np
+import torch
+
+ROOT = osp.dirname(osp.dirname(osp.abspath(__file__)))
+
+
+def _dataset(cfg_path, root, split, test_mode):
+    from mmdet3d.registry import DATASETS
+    from mmengine.config import Config
+    cfg = Config.fromfile(cfg_path)
+    d = copy.deepcopy((cfg.val_dataloader if test_mode else cfg.train_dataloader)['dataset'])
+    d.update(data_root=root, ann_file=f'synthrooms_infos_{split}.pkl')
+    return DATASETS.build(d)
+
+
+def depth_consistency(x):
+    """Median |depth error| (m) of view i's depth reprojected into view i+1, over visible pixels."""
+    from mvsdet import geometry
+    d, K, P = x['depths'], x['cam2img'], x['cam2world']
+    errs = []
+    for i in range(len(d) - 1):
+        pts = geometry.depth_to_points(d[i:i + 1], K[i:i + 1], P[i:i + 1]).reshape(-1, 3)
+        proj = geometry.projection_matrices(K[i + 1:i + 2], P[i + 1:i + 2])
+        uv, z = geometry.project_points(pts, proj)
+        u, v = uv[0, :, 0].round().long(), uv[0, :, 1].round().long()
+        H, W = d.shape[1:]
+        ok = (z[0] > 0.1) & (u >= 0) & (u < W) & (v >= 0) & (v < H)
+        seen = d[i + 1][v[ok], u[ok]]
+        zz = z[0][ok]
+        vis = zz < seen + 0.05  # not occluded in view i+1
+        errs.append((zz[vis] - seen[vis]).abs())
+    return torch.cat(errs).median().item() if errs else float('nan')
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__)
+    p.add_argument('--out', default=osp.join(ROOT, 'demo_out'))
+    p.add_argument('--train-scenes', type=int, default=8)
+    p.add_argument('--val-scenes', type=int, default=4)
+    p.add_argument('--views', type=int, default=20)
+    a = p.parse_args(argv)
+    import cv2
+    import mvsdet  # noqa: F401
+    from mmdet3d.structures import DepthInstance3DBoxes
+    from mmengine.registry import init_default_scope
+    from mvsdet.data_tools.synthrooms import create_split
+    from mvsdet.visualization import birds_eye_view, draw_boxes
+    from mmengine.logging import MMLogger
+    init_default_scope('mmdet3d')
+    MMLogger.get_instance('mvsdet_demo', log_level='WARNING')  # keep dataset tables out of the way
+    t0 = time.time()
+    data = osp.join(a.out, 'synthrooms')
+    os.makedirs(a.out, exist_ok=True)
+    for split, n, seed in (('train', a.train_scenes, 1), ('val', a.val_scenes, 2)):
+        info = osp.join(data, f'synthrooms_infos_{split}.pkl')
+        if osp.exists(info):
+            print(f'[demo] {info} exists, reusing it')
+        else:
+            print(f'[demo] generating SynthRooms {split}: {n} scenes x {a.views} views (seed {seed})')
+            create_split(data, split, n, a.views, seed, 'aligned', (240, 320), workers=2)
+    cfg = osp.join(ROOT, 'configs/_base_/datasets/synthrooms.py')
+    train = _dataset(cfg, data, 'train', False)
+    val = _dataset(cfg, data, 'val', True)
+    classes = val.metainfo['classes']
+    counts = np.zeros(len(classes), int)
+    errs, n_boxes = [], 0
+    for ds in (train, val):
+        for i in range(len(ds)):
+            info = ds.get_data_info(i)
+            for inst in info['instances']:
+                counts[inst['bbox_label_3d']] += 1
+                n_boxes += 1
+    for i in range(len(val)):
+        errs.append(depth_consistency(val[i]['inputs']))
+    print('\n[demo] SynthRooms (measured on the generated splits)')
+    print(f'  scenes: {len(train)} train / {len(val)} val, {a.views} frames each, 240x320')
+    print(f'  GT boxes: {n_boxes} ({n_boxes / (len(train) + len(val)):.1f} per scene)')
+    print('  per class: ' + ', '.join(f'{c} {n}' for c, n in zip(classes, counts) if n))
+    print(f'  multi-view depth consistency (median |reprojected - observed| depth, val, '
+          f'consecutive views): {1000 * np.median(errs):.1f} mm')
+    # pictures of the first val scene
+    item = val[0]
+    x, s = item['inputs'], item['data_samples']
+    gt = s.eval_ann_info
+    boxes = DepthInstance3DBoxes(gt['gt_bboxes_3d'].tensor, box_dim=7, origin=(0.5, 0.5, 0.5))
+    corners = boxes.corners.numpy()
+    labels = gt['gt_labels_3d']
+    tiles, dtiles = [], []
+    for v in np.linspace(0, len(x['imgs']) - 1, 4).astype(int):
+        img = x['imgs'][v].permute(1, 2, 0).numpy()
+        tiles.append(draw_boxes(img, corners, x['cam2img'][v].numpy(), x['cam2world'][v].numpy(),
+                                labels, classes))
+        dep = x['depths'][v].numpy()
+        dtiles.append(cv2.applyColorMap(np.clip(dep / 6 * 255, 0, 255).astype(np.uint8),
+                                        cv2.COLORMAP_TURBO)[..., ::-1])
+    grid = np.concatenate([np.concatenate(tiles, 1), np.concatenate(dtiles, 1)], 0)
+    views_png = osp.join(a.out, 'gt_boxes_views.png')
+    cv2.imwrite(views_png, grid[..., ::-1])
+    from mvsdet import geometry
+    K8 = x['cam2img'].clone()
+    K8[:, :2] /= 8  # pixel u' of a [::8] subsampling is pixel 8 u'
+    pts = geometry.depth_to_points(x['depths'][:, ::8, ::8], K8,
+                                   x['cam2world']).reshape(-1, 3).numpy()
+    bev_png = osp.join(a.out, 'gt_boxes_bev.png')
+    birds_eye_view(bev_png, pts[pts[:, 2] < 2.2], corners, labels, classes,
+                   cams=x['cam2world'][:, :3, 3].numpy(),
+                   title=f'{s.metainfo["scene_id"]}: GT boxes and depth points')
+    print(f'\n[demo] pictures: {views_png} (GT boxes on 4 views, depth below), {bev_png}')
+    print('[demo] no detection metric yet: the MVSDet model is not implemented in this revision '
+          '(see the README status).')
+    print(f'[demo] done in {time.time() - t0:.0f}s')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
