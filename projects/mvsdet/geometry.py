@@ -200,3 +200,22 @@ def look_at(eye: torch.Tensor, target: torch.Tensor, up: torch.Tensor = None) ->
     T[..., :3, 0], T[..., :3, 1], T[..., :3, 2], T[..., :3, 3] = x, y, z, eye
     T[..., 3, 3] = 1
     return T
+
+
+def nearest_pixels(points: torch.Tensor, projection: torch.Tensor, h: int,
+                   w: int) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Nearest feature-map pixel of every point in every view (the paper's nearest interpolation).
+
+    Args:
+        points (P, 3) world points; projection (N, 3, 4) world -> feature-map pixels; map size h x w.
+    Returns:
+        pix (N, P) long flat index row * w + col (row = round(v), col = round(u); 0 where invalid),
+        depth (N, P) camera z, valid (N, P) bool: in front of the camera and inside the map.
+    """
+    uv, depth = project_points(points, projection)
+    col = torch.round(uv[..., 0])
+    row = torch.round(uv[..., 1])
+    valid = (depth > 0) & (col >= 0) & (col <= w - 1) & (row >= 0) & (row <= h - 1)
+    valid &= torch.isfinite(uv).all(-1)
+    pix = torch.where(valid, row * w + col, torch.zeros_like(col)).long()
+    return pix, depth, valid
