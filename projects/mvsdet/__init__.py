@@ -8,5 +8,7 @@ __version__ = '0.1.0'
 EXPECTED_DATASETS = ['MultiViewDet3DDataset']
 EXPECTED_TRANSFORMS = ['MultiViewSampleViews', 'LoadMultiViewImages', 'MultiViewResizePad',
                        'VolumeOrigin', 'PackMultiViewInputs']
-EXPECTED_MODELS = ['MultiViewDataPreprocessor']
-EXPECTED_METRICS = []
+EXPECTED_MODELS = ['MultiViewDataPreprocessor', 'MVSDet', 'MVSNeck', 'PSSWBackprojector',
+                   'NaiveBackprojector', 'IndoorAnchorFreeHead', 'RotatedIoU3DLossCPU',
+                   'MobileNetV2ImageNet']
+EXPECTED_METRICS = ['DepthMetric']

@@ -1,5 +1,3 @@
-from typing import Sequence
-
 import torch
 from mmdet3d.registry import MODELS
 from mmengine.model import BaseDataPreprocessor
@@ -9,7 +7,8 @@ from mmengine.model import BaseDataPreprocessor
 class MultiViewDataPreprocessor(BaseDataPreprocessor):
     """Normalise and stack multi-view batches.
 
-    In: ``data['inputs']`` a list (one per scene) of dicts from ``PackMultiViewInputs``.
+    In: ``data['inputs']``: per scene a dict from ``PackMultiViewInputs`` (a list of them, or
+    mmengine's ``pseudo_collate`` dict of per-scene lists).
     Out: ``inputs`` dict of batched tensors on the model's device:
       ``imgs`` (B, N, 3, H, W) float, normalised with ``mean`` / ``std`` (RGB, 0-255 scale);
       ``cam2img`` (B, N, 3, 3) for the input size; ``cam2world`` (B, N, 4, 4) axis-aligned frame;
@@ -25,9 +24,12 @@ class MultiViewDataPreprocessor(BaseDataPreprocessor):
 
     def forward(self, data: dict, training: bool = False) -> dict:
         data = self.cast_data(data)
-        inputs: Sequence[dict] = data['inputs']
-        if isinstance(inputs, dict):  # already batched
-            inputs = [inputs]
+        inputs = data['inputs']
+        if isinstance(inputs, dict):
+            # mmengine's pseudo_collate gives a dict of per-scene lists
+            keys = list(inputs)
+            n = len(inputs[keys[0]])
+            inputs = [{k: inputs[k][i] for k in keys} for i in range(n)]
         keys = inputs[0].keys()
         for i, x in enumerate(inputs):
             if x.keys() != keys:

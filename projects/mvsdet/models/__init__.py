@@ -1,0 +1,5 @@
+from . import backbones, backprojectors, heads, losses  # noqa: F401
+from .mvs_neck import MVSNeck
+from .mvsdet import MVSDet
+
+__all__ = ['MVSNeck', 'MVSDet']

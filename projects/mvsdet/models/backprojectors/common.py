@@ -10,6 +10,35 @@ features and the weights.
 import torch
 
 
+class _SparseRowGather(torch.autograd.Function):
+    """out (P, C) = S @ F with S sparse (P x R) given by (rows, cols, values), F dense (R, C).
+
+    torch's own sparse-mm backward builds the gradient of S densely (P x R), which is the whole
+    voxels-by-pixels matrix; here it is computed only at the non-zeros:
+    dL/dvalue_e = <dL/dout[row_e], F[col_e]>, and dL/dF = S^T dL/dout (sparse again).
+    """
+
+    @staticmethod
+    def forward(ctx, values, rows, cols, dense, num_rows):
+        S = torch.sparse_coo_tensor(torch.stack([rows, cols]), values, (num_rows, dense.shape[0]),
+                                    check_invariants=False)
+        ctx.save_for_backward(values, rows, cols, dense)
+        return torch.sparse.mm(S, dense)
+
+    @staticmethod
+    def backward(ctx, grad_out):
+        values, rows, cols, dense = ctx.saved_tensors
+        g_vals = g_dense = None
+        if ctx.needs_input_grad[0]:
+            g_vals = (grad_out[rows] * dense[cols]).sum(1)
+        if ctx.needs_input_grad[3]:
+            St = torch.sparse_coo_tensor(torch.stack([cols, rows]), values,
+                                         (dense.shape[0], grad_out.shape[0]),
+                                         check_invariants=False)
+            g_dense = torch.sparse.mm(St, grad_out)
+        return g_vals, None, None, g_dense, None
+
+
 def weighted_pixel_sum(feats: torch.Tensor, pix: torch.Tensor, weight: torch.Tensor,
                        mask: torch.Tensor) -> torch.Tensor:
     """Sum over views of weighted nearest-pixel features.
@@ -28,7 +57,5 @@ def weighted_pixel_sum(feats: torch.Tensor, pix: torch.Tensor, weight: torch.Ten
     if view.numel() == 0:
         return feats.new_zeros(P, C) + 0 * feats.sum() + 0 * weight.sum()  # keep the graph
     cols = view * (h * w) + pix[view, vox]
-    S = torch.sparse_coo_tensor(torch.stack([vox, cols]), weight[view, vox], (P, V * h * w),
-                                check_invariants=False)
-    rows = feats.permute(0, 2, 3, 1).reshape(V * h * w, C)
-    return torch.sparse.mm(S, rows)
+    dense = feats.permute(0, 2, 3, 1).reshape(V * h * w, C)
+    return _SparseRowGather.apply(weight[view, vox], vox, cols, dense, P)

@@ -1,0 +1,8 @@
+# The paper's ScanNet setting: 240x320, 40 source + 2 target views in training, 100 at test.
+# ResNet-50 ImageNet weights are requested by name (torchvision://resnet50); without network
+# access they cannot be fetched and training stops with a clear error unless you pass
+# --cfg-options model.allow_scratch_backbone=True.
+_base_ = ['../_base_/default_runtime.py', '../_base_/schedules/mvsdet_12e.py',
+          '../_base_/models/mvsdet_r50.py', '../_base_/datasets/scannet_multiview.py']
+val_evaluator = [dict(type='IndoorMetric', iou_thr=[0.25, 0.5]), dict(type='DepthMetric')]
+test_evaluator = val_evaluator

@@ -1,0 +1,147 @@
+"""The MVSDet detector: wires backbone, depth neck, back-projector, 3D neck and head. Nothing
+method-specific lives here: the lifting is whatever the ``backprojector`` slot holds."""
+from typing import List
+
+import torch
+import torch.nn.functional as F
+from mmdet3d.models.detectors import Base3DDetector
+from mmdet3d.registry import MODELS
+from mmengine.logging import print_log
+
+from .. import geometry
+
+
+@MODELS.register_module()
+class MVSDet(Base3DDetector):
+    """Multi-view indoor 3D detection from posed RGB images.
+
+    Args:
+        backbone, neck: 2D feature extractor; FPN level 0 (stride 4) is used.
+        depth_neck: :class:`MVSNeck` config, or None for liftings that need no depth (ImVoxelNet).
+        backprojector: a back-projector config (PSSW, naive, ...), same call for all.
+        neck_3d: mmdet3d ``IndoorImVoxelNeck``; bbox_head: :class:`IndoorAnchorFreeHead`.
+        render_head: the Gaussian render head (training only), or None (off).
+        n_voxels, voxel_size: the volume (paper: 40 x 40 x 16 of 0.16 x 0.16 x 0.2 m), centred on
+            each scene's ``origin`` (set by the ``VolumeOrigin`` transform).
+        feature_stride: stride of FPN level 0 w.r.t. the input images.
+        backbone_view_chunk: views per backbone pass (memory knob for 100-view test scenes).
+        allow_scratch_backbone: when the backbone's pretrained weights cannot be loaded, train from
+            scratch (with a warning) instead of raising.
+    """
+
+    def __init__(self, backbone, neck, backprojector, neck_3d, bbox_head, n_voxels, voxel_size,
+                 depth_neck=None, render_head=None, render_loss_weight: float = 1.0,
+                 feature_stride: int = 4, backbone_view_chunk: int = 20,
+                 allow_scratch_backbone: bool = False, data_preprocessor=None, train_cfg=None,
+                 test_cfg=None, init_cfg=None):
+        super().__init__(data_preprocessor=data_preprocessor, init_cfg=init_cfg)
+        self.backbone = MODELS.build(backbone)
+        self.neck = MODELS.build(neck)
+        self.depth_neck = MODELS.build(depth_neck) if depth_neck else None
+        self.backprojector = MODELS.build(backprojector)
+        self.neck_3d = MODELS.build(neck_3d)
+        bbox_head.update(n_voxels=n_voxels, voxel_size=voxel_size)
+        self.bbox_head = MODELS.build(bbox_head)
+        self.render_head = MODELS.build(render_head) if render_head else None
+        self.render_loss_weight = render_loss_weight
+        self.n_voxels, self.voxel_size = tuple(n_voxels), tuple(voxel_size)
+        self.feature_stride = feature_stride
+        self.backbone_view_chunk = backbone_view_chunk
+        self.allow_scratch_backbone = allow_scratch_backbone
+
+    def init_weights(self):
+        try:
+            super().init_weights()
+        except Exception as e:  # noqa: BLE001  (weights that cannot be fetched or read)
+            if not self.allow_scratch_backbone:
+                raise RuntimeError(
+                    f'MVSDet: the pretrained backbone weights could not be loaded ({e!r}). Make '
+                    'them available, or pass --cfg-options model.allow_scratch_backbone=True to '
+                    'train the backbone from scratch.') from e
+            print_log(f'MVSDet: pretrained backbone weights unavailable ({e!r}); training the '
+                      'backbone FROM SCRATCH (allow_scratch_backbone=True)', 'current',
+                      level=30)
+            self.backbone.init_cfg = None
+            if hasattr(self.backbone, 'pretrained'):
+                self.backbone.pretrained = False
+            self.backbone._is_init = False
+            super().init_weights()
+
+    # -- features ---------------------------------------------------------------------------------
+    def extract_2d(self, imgs: torch.Tensor) -> torch.Tensor:
+        """(N, 3, H, W) normalised images -> (N, C, H/4, W/4) FPN level 0, in view chunks."""
+        out = []
+        for v0 in range(0, imgs.shape[0], self.backbone_view_chunk):
+            x = self.backbone(imgs[v0:v0 + self.backbone_view_chunk])
+            out.append(self.neck(x)[0])
+        return torch.cat(out)
+
+    def lift_scene(self, imgs, K, cam2world, origin):
+        """One scene: -> volume (C, X, Y, Z), valid (1, X, Y, Z), depth output dict or None, feats."""
+        N, _, H, W = imgs.shape
+        if K.shape != (N, 3, 3) or cam2world.shape != (N, 4, 4):
+            raise ValueError(f'MVSDet: {N} images but cam2img {tuple(K.shape)} and cam2world '
+                             f'{tuple(cam2world.shape)}')
+        if not (torch.isfinite(K).all() and torch.isfinite(cam2world).all()):
+            raise ValueError('MVSDet: non-finite camera matrices')
+        feats = self.extract_2d(imgs)
+        h, w = feats.shape[-2:]
+        K_feat = geometry.scale_intrinsics(K, w / W, h / H)
+        depth_out = self.depth_neck(feats, K_feat, cam2world) if self.depth_neck else None
+        topk_depth, topk_score = self.backprojector.select_proposals(depth_out)
+        projection = geometry.projection_matrices(K_feat, cam2world)
+        points = geometry.voxel_centers(origin.to(feats.dtype), self.n_voxels, self.voxel_size)
+        volume, valid = self.backprojector(feats, topk_depth, topk_score, projection, points)
+        return volume, valid, depth_out, feats
+
+    def extract_feat(self, batch_inputs_dict: dict, batch_data_samples):
+        """-> 3D neck levels, valid masks (B, 1, X, Y, Z), origins (B, 3), per-scene depth outputs,
+        per-scene 2D features."""
+        imgs = batch_inputs_dict['imgs']
+        vols, valids, depths, feats2d = [], [], [], []
+        origins = torch.stack([torch.as_tensor(s.metainfo['origin'], device=imgs.device)
+                               for s in batch_data_samples]).float()
+        for b in range(imgs.shape[0]):
+            v, m, d, f = self.lift_scene(imgs[b], batch_inputs_dict['cam2img'][b],
+                                         batch_inputs_dict['cam2world'][b], origins[b])
+            vols.append(v)
+            valids.append(m)
+            depths.append(d)
+            feats2d.append(f)
+        x = self.neck_3d(torch.stack(vols))
+        return x, torch.stack(valids), origins, depths, feats2d
+
+    # -- modes --------------------------------------------------------------------------------------
+    def loss(self, batch_inputs_dict: dict, batch_data_samples: List, **kwargs) -> dict:
+        x, valids, origins, depths, feats2d = self.extract_feat(batch_inputs_dict,
+                                                                batch_data_samples)
+        losses = self.bbox_head.loss(x, valids, origins,
+                                     [s.gt_instances_3d for s in batch_data_samples])
+        if self.render_head is not None:
+            r = self.render_head.loss(batch_inputs_dict, feats2d, depths, batch_data_samples)
+            losses.update({k: v * self.render_loss_weight if k.startswith('loss') else v
+                           for k, v in r.items()})
+        for k, v in losses.items():
+            if k.startswith('loss') and not torch.isfinite(v).all():
+                names = [s.metainfo.get('scene_id') for s in batch_data_samples]
+                raise FloatingPointError(f'MVSDet: {k} is not finite on scenes {names}')
+        return losses
+
+    def predict(self, batch_inputs_dict: dict, batch_data_samples: List, **kwargs):
+        x, valids, origins, depths, _ = self.extract_feat(batch_inputs_dict, batch_data_samples)
+        results = self.bbox_head.predict(x, valids, origins)
+        samples = self.add_pred_to_datasample(batch_data_samples, results)
+        gt_depth = batch_inputs_dict.get('depths')
+        for b, s in enumerate(samples):
+            if depths[b] is None:
+                continue
+            s.pred_depth = depths[b]['depth'].detach()
+            if gt_depth is not None:
+                # GT at the feature map's pixel centres (nearest-exact: centre-aligned)
+                s.gt_depth = F.interpolate(gt_depth[b][:, None], size=s.pred_depth.shape[-2:],
+                                           mode='nearest-exact')[:, 0]
+        return samples
+
+    def _forward(self, batch_inputs_dict: dict, batch_data_samples=None, **kwargs):
+        x, *_ = self.extract_feat(batch_inputs_dict, batch_data_samples)
+        return self.bbox_head(x)
