@@ -14,9 +14,11 @@ torch.set_num_threads(min(2, os.cpu_count() or 1))
 
 
 @pytest.fixture(autouse=True)
-def _seed():
+def _seed_and_scope():
     np.random.seed(0)
     torch.manual_seed(0)
+    # a Runner built without a default_scope switches the global one to mmengine's
+    init_default_scope('mmdet3d')
 
 
 @pytest.fixture(scope='session')

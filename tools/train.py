@@ -1,7 +1,8 @@
 """Train a detector with mmengine's Runner (the same flags as mmdet3d's tools/train.py).
 
     python tools/train.py CONFIG [--work-dir DIR] [--resume [CKPT]] [--amp]
-                          [--cfg-options k=v ...] [--launcher none|pytorch|slurm|mpi]
+                          [--allow-scratch-backbone] [--cfg-options k=v ...]
+                          [--launcher none|pytorch|slurm|mpi]
 """
 import argparse
 import os
@@ -21,6 +22,9 @@ def parse_args(argv=None):
     p.add_argument('--auto-scale-lr', action='store_true')
     p.add_argument('--resume', nargs='?', type=str, const='auto',
                    help='resume from CKPT, or from the latest checkpoint of the work dir')
+    p.add_argument('--allow-scratch-backbone', action='store_true',
+                   help='train the backbone from scratch when its pretrained weights cannot be '
+                        'loaded (otherwise training stops with an error)')
     p.add_argument('--cfg-options', nargs='+', action=DictAction)
     p.add_argument('--launcher', choices=['none', 'pytorch', 'slurm', 'mpi'], default='none')
     p.add_argument('--local_rank', '--local-rank', type=int, default=0)
@@ -39,6 +43,8 @@ def main(argv=None):
         cfg.work_dir = a.work_dir
     elif cfg.get('work_dir') is None:
         cfg.work_dir = osp.join('./work_dirs', osp.splitext(osp.basename(a.config))[0])
+    if a.allow_scratch_backbone:
+        cfg.model.allow_scratch_backbone = True
     if a.amp:
         cfg.optim_wrapper.type = 'AmpOptimWrapper'
         cfg.optim_wrapper.setdefault('loss_scale', 'dynamic')

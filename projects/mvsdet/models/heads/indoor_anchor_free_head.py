@@ -144,7 +144,7 @@ class IndoorAnchorFreeHead(BaseModule):
     def get_targets(self, points, levels, gt_boxes, gt_labels):
         """ImVoxelNet-style assignment. -> cls (P,) (-1 background), center (P,), boxes (P, 7)."""
         P = points.shape[0]
-        if gt_boxes.shape[0] == 0:
+        if gt_boxes.shape[0] == 0 or P == 0:  # nothing to detect, or no voxel any view sees
             return (gt_labels.new_full((P,), -1), points.new_zeros(P), points.new_zeros(P, 7))
         boxes = gt_boxes if gt_boxes.shape[1] == 7 else \
             torch.cat([gt_boxes, gt_boxes.new_zeros(len(gt_boxes), 1)], 1)

@@ -1,0 +1,138 @@
+"""The detector end to end: every config builds, the tiny config trains 2 iterations and is
+scored by IndoorMetric + DepthMetric through mmengine's Runner, weights and bad inputs."""
+import copy
+import glob
+import os.path as osp
+
+import pytest
+import torch
+from mmdet3d.registry import DATASETS, MODELS
+from mmengine.config import Config
+from mmengine.dataset import pseudo_collate
+from mmengine.runner import Runner
+
+ROOT = osp.dirname(osp.dirname(osp.dirname(osp.abspath(__file__))))
+TINY = osp.join(ROOT, 'configs/mvsdet/mvsdet_tiny_synthrooms.py')
+CONFIGS = sorted(glob.glob(osp.join(ROOT, 'configs/[!_]*/*.py')))
+
+
+@pytest.mark.parametrize('path', CONFIGS, ids=[osp.basename(p) for p in CONFIGS])
+def test_every_config_loads_and_builds(path):
+    cfg = Config.fromfile(path)
+    model = MODELS.build(cfg.model)
+    assert sum(p.numel() for p in model.parameters()) > 0
+    assert cfg.custom_imports['imports'] == ['mvsdet']
+
+
+def test_paper_settings_in_r50_configs():
+    cfg = Config.fromfile(osp.join(ROOT, 'configs/mvsdet/mvsdet_r50_scannet.py'))
+    m = cfg.model
+    assert m.n_voxels == [40, 40, 16] and m.voxel_size == [0.16, 0.16, 0.2]
+    assert m.depth_neck.num_planes == 12 and tuple(m.depth_neck.depth_range) == (0.2, 5.0)
+    assert m.backprojector.topk == 3 and m.backprojector.delta == 0.2
+    assert cfg.optim_wrapper.optimizer.lr == 2e-4 and cfg.optim_wrapper.clip_grad.max_norm == 35
+    assert cfg.train_cfg.max_epochs == 12 and cfg.param_scheduler[0].milestones == [8, 11]
+    assert cfg.train_pipeline[0].num_views == 40 and cfg.train_pipeline[0].num_target_views == 2
+    assert cfg.test_pipeline[0].num_views == 100
+    assert cfg.default_hooks.checkpoint.save_best == 'mAP_0.25'
+    ark = Config.fromfile(osp.join(ROOT, 'configs/mvsdet/mvsdet_r50_arkitscenes.py'))
+    assert ark.model.bbox_head.with_yaw and ark.model.bbox_head.num_classes == 17
+
+
+def test_missing_pretrained_weights_stop_unless_allowed(tmp_path):
+    cfg = Config.fromfile(osp.join(ROOT, 'configs/mvsdet/mvsdet_r50_scannet.py'))
+    cfg.model.backbone.init_cfg.checkpoint = str(tmp_path / 'resnet50_not_here.pth')
+    with pytest.raises(RuntimeError, match='allow_scratch_backbone'):
+        MODELS.build(cfg.model).init_weights()
+    cfg.model.allow_scratch_backbone = True
+    MODELS.build(cfg.model).init_weights()  # continues, from scratch, with a warning
+
+
+def test_mobilenet_imagenet_weights_load_key_by_key():
+    from mvsdet.models.backbones.mobilenet_v2_imagenet import (MobileNetV2ImageNet,
+                                                              torchvision_checkpoint_path)
+    tv = torch.load(torchvision_checkpoint_path(), weights_only=True)
+    m = MobileNetV2ImageNet(out_indices=(1, 2, 4, 7))
+    m.init_weights()
+    ours = m.state_dict()
+    tv_keys = [k for k in tv if not k.startswith('classifier.')]
+    assert len(tv_keys) == len(ours) == 312
+    for tk, ok in zip(tv_keys, ours):
+        assert torch.equal(ours[ok], tv[tk]), (tk, ok)
+
+
+def _tiny_cfg(root, tmp_path):
+    cfg = Config.fromfile(TINY)
+    for loader in ('train_dataloader', 'val_dataloader', 'test_dataloader'):
+        cfg[loader].dataset.data_root = root
+        cfg[loader].dataset.ann_file = 'synthrooms_infos_tiny.pkl'
+    cfg.train_cfg = dict(type='IterBasedTrainLoop', max_iters=2, val_interval=2)
+    cfg.param_scheduler = []
+    cfg.default_hooks.checkpoint = dict(type='CheckpointHook', interval=2, by_epoch=False)
+    cfg.default_hooks.logger = dict(type='LoggerHook', interval=1)
+    cfg.log_processor = dict(by_epoch=False)
+    cfg.work_dir = str(tmp_path)
+    return cfg
+
+
+def test_tiny_trains_two_iterations_and_is_scored(tiny_split, tmp_path):
+    root, _ = tiny_split
+    runner = Runner.from_cfg(_tiny_cfg(root, tmp_path))
+    before = {k: v.clone() for k, v in runner.model.state_dict().items()}
+    runner.train()
+    after = runner.model.state_dict()
+    assert any(not torch.equal(before[k], after[k]) for k in before if 'bbox_head' in k)
+    metrics = runner.val()
+    for key in ('mAP_0.25', 'mAP_0.50', 'depth_rmse', 'depth_absrel'):
+        assert key in metrics and metrics[key] == metrics[key]  # present and not NaN
+    assert 0 <= metrics['mAP_0.25'] <= 1 and metrics['depth_rmse'] > 0
+    assert osp.exists(tmp_path / 'iter_2.pth')
+
+
+def _batch(root, model, test_mode=True):
+    cfg = Config.fromfile(TINY)
+    d = copy.deepcopy((cfg.val_dataloader if test_mode else cfg.train_dataloader).dataset)
+    d.update(data_root=root, ann_file='synthrooms_infos_tiny.pkl')
+    ds = DATASETS.build(d)
+    return model.data_preprocessor(pseudo_collate([ds[0]]), not test_mode)
+
+
+def test_bad_cameras_and_empty_volumes(tiny_split):
+    root, _ = tiny_split
+    cfg = Config.fromfile(TINY)
+    cfg.model.backbone.pretrained = False
+    model = MODELS.build(cfg.model)
+    model.init_weights()
+    batch = _batch(root, model, test_mode=False)
+    x, s = batch['inputs'], batch['data_samples']
+    bad = dict(x, cam2img=x['cam2img'][:, :5])
+    with pytest.raises(ValueError, match='12 images but cam2img'):
+        model(bad, s, mode='loss')
+    nan = dict(x, cam2world=x['cam2world'].clone())
+    nan['cam2world'][0, 3, 0, 0] = float('nan')
+    with pytest.raises(ValueError, match='non-finite'):
+        model(nan, s, mode='loss')
+    sing = dict(x, cam2img=x['cam2img'] * 0)
+    with pytest.raises(ValueError, match='singular'):
+        model(sing, s, mode='loss')
+    # a volume no view sees (origin far away): every loss stays finite, nothing is predicted
+    far = [copy.deepcopy(t) for t in s]
+    for t in far:
+        t.set_metainfo(dict(origin=t.metainfo['origin'] + 100))
+    losses = model(x, far, mode='loss')
+    assert all(torch.isfinite(v) for v in losses.values())
+    model.eval()
+    with torch.no_grad():
+        out = model(x, far, mode='predict')
+    assert len(out[0].pred_instances_3d.scores_3d) == 0
+
+
+def test_depth_metric_closed_form():
+    from mvsdet.evaluation import DepthMetric
+    m = DepthMetric()
+    g = torch.tensor([[[1.0, 2.0], [0.0, 4.0]]])  # one invalid pixel
+    p = torch.tensor([[[1.5, 2.0], [9.0, 3.0]]])
+    m.process({}, [dict(pred_depth=p, gt_depth=g)])
+    r = m.compute_metrics(m.results)
+    assert r['depth_rmse'] == pytest.approx(((0.25 + 0 + 1) / 3) ** 0.5)
+    assert r['depth_absrel'] == pytest.approx((0.5 + 0 + 0.25) / 3)
