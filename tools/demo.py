@@ -1,10 +1,10 @@
-"""`make demo`: the project's main job on the embedded SynthRooms benchmark, end to end as far as
-the code base goes today.
+"""`make demo`: the project's main job on the embedded SynthRooms benchmark, end to end.
 
-Now: generates a small SynthRooms train/val split, loads it through the multi-view dataset and
-pipelines of the configs, measures the data's multi-view depth consistency, prints dataset
-statistics, and writes pictures (GT boxes projected on views, depth maps, a bird's-eye view).
-The detector (MVSDet) is not trained yet: no detection metric is printed until it exists.
+Generates a small SynthRooms train/val split (reused when present), checks it (statistics, the
+multi-view depth consistency of its depth maps, pictures of its GT boxes), trains MVSDet-tiny
+(configs/mvsdet/mvsdet_tiny_synthrooms.py) for a short CPU budget with mmengine's Runner,
+evaluates it with mmdet3d's IndoorMetric and our DepthMetric, prints the measured table and
+writes prediction pictures. Every number printed is computed in this run.
 """
 import argparse
 import copy
@@ -50,9 +50,10 @@ def depth_consistency(x):
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument('--out', default=osp.join(ROOT, 'demo_out'))
-    p.add_argument('--train-scenes', type=int, default=8)
-    p.add_argument('--val-scenes', type=int, default=4)
+    p.add_argument('--train-scenes', type=int, default=40)
+    p.add_argument('--val-scenes', type=int, default=10)
     p.add_argument('--views', type=int, default=20)
+    p.add_argument('--epochs', type=int, default=5, help='training epochs over the train split')
     a = p.parse_args(argv)
     import cv2
     import mvsdet  # noqa: F401
@@ -121,10 +122,50 @@ def main(argv=None):
                    cams=x['cam2world'][:, :3, 3].numpy(),
                    title=f'{s.metainfo["scene_id"]}: GT boxes and depth points')
     print(f'\n[demo] pictures: {views_png} (GT boxes on 4 views, depth below), {bev_png}')
-    print('[demo] no detection metric yet: the MVSDet model is not implemented in this revision '
-          '(see the README status).')
+    metrics, timing, ckpt = train_and_test(data, osp.join(a.out, 'work_dir'), a.epochs)
+    print('\n[demo] MVSDet-tiny on SynthRooms val (measured in this run)')
+    print(f'  trained {timing["iters"]} iterations ({a.epochs} epochs x {len(train)} scenes, '
+          f'12 views at 120x160) in {timing["train_s"]:.0f}s ({timing["train_s"] / timing["iters"]:.2f} s/iter)')
+    print('  | mAP@0.25 | mAP@0.5 | depth RMSE (m) | depth AbsRel | test s/scene |')
+    print('  | --- | --- | --- | --- | --- |')
+    print(f'  | {metrics["mAP_0.25"]:.4f} | {metrics["mAP_0.50"]:.4f} | {metrics["depth_rmse"]:.3f} '
+          f'| {metrics["depth_absrel"]:.3f} | {timing["test_s"] / len(val):.2f} |')
+    print('  (a short CPU schedule without the Gaussian depth regulariser; see the README status)')
+    sys.path.insert(0, osp.dirname(osp.abspath(__file__)))
+    from visualize import build, visualize_scene
+    model, ds = build(TINY, ckpt, {'test_dataloader.dataset.data_root': data})
+    paths = visualize_scene(model, ds, val.get_data_info(0)['scene_id'], a.out, score_thr=0.2)
+    print('[demo] prediction pictures: ' + ', '.join(paths))
     print(f'[demo] done in {time.time() - t0:.0f}s')
     return 0
+
+
+TINY = osp.join(ROOT, 'configs/mvsdet/mvsdet_tiny_synthrooms.py')
+
+
+def train_and_test(data, work_dir, epochs):
+    """Train the tiny config on ``data`` with mmengine's Runner, then test it."""
+    from mmengine.config import Config
+    from mmengine.runner import Runner
+    cfg = Config.fromfile(TINY)
+    for loader in ('train_dataloader', 'val_dataloader', 'test_dataloader'):
+        cfg[loader].dataset.data_root = data
+    cfg.train_cfg = dict(type='EpochBasedTrainLoop', max_epochs=epochs, val_interval=epochs + 1)
+    cfg.param_scheduler = [dict(type='MultiStepLR', begin=0, end=epochs, by_epoch=True,
+                                milestones=[max(1, epochs - 1)], gamma=0.1)]
+    cfg.default_hooks.checkpoint = dict(type='CheckpointHook', interval=epochs, max_keep_ckpts=1)
+    cfg.default_hooks.logger = dict(type='LoggerHook', interval=20)
+    cfg.work_dir = work_dir
+    runner = Runner.from_cfg(cfg)
+    t = time.time()
+    runner.train()
+    train_s = time.time() - t
+    iters = runner.iter
+    t = time.time()
+    metrics = runner.test()
+    test_s = time.time() - t
+    return metrics, dict(train_s=train_s, test_s=test_s, iters=iters), \
+        osp.join(work_dir, f'epoch_{epochs}.pth')
 
 
 if __name__ == '__main__':

@@ -1,0 +1,112 @@
+"""Pictures of one scene: predicted (class, score) and GT boxes projected on views, a bird's-eye
+view with both, and predicted vs GT depth with the error map.
+
+    python tools/visualize.py CONFIG CKPT --scene ID --out DIR [--score-thr 0.3] [--views 4]
+"""
+import argparse
+import os
+import os.path as osp
+import sys
+
+import numpy as np
+import torch
+
+
+def build(config, checkpoint, cfg_options=None):
+    import mvsdet  # noqa: F401
+    from mmdet3d.registry import DATASETS, MODELS
+    from mmengine.config import Config
+    from mmengine.registry import init_default_scope
+    from mmengine.runner import load_checkpoint
+    cfg = Config.fromfile(config)
+    if cfg_options:
+        cfg.merge_from_dict(cfg_options)
+    init_default_scope(cfg.get('default_scope', 'mmdet3d'))
+    model = MODELS.build(cfg.model)
+    load_checkpoint(model, checkpoint, map_location='cpu')
+    model.eval()
+    ds = DATASETS.build(cfg.test_dataloader.dataset)
+    return model, ds
+
+
+def visualize_scene(model, ds, scene_id, out_dir, score_thr=0.3, n_views=4):
+    """Writes <scene>_views.png, <scene>_bev.png and <scene>_depth.png; returns their paths."""
+    import cv2
+    from mmengine.dataset import pseudo_collate
+    from mvsdet import geometry
+    from mvsdet.visualization import birds_eye_view, draw_boxes
+    ids = [ds.get_data_info(i)['scene_id'] for i in range(len(ds))]
+    if scene_id not in ids:
+        raise KeyError(f'scene {scene_id!r} is not in {ds.ann_file} (it has {ids[:5]}...)')
+    item = ds[ids.index(scene_id)]
+    batch = model.data_preprocessor(pseudo_collate([item]), False)
+    with torch.no_grad():
+        sample = model(**batch, mode='predict')[0]
+    x = item['inputs']
+    classes = ds.metainfo['classes']
+    pred = sample.pred_instances_3d
+    keep = pred.scores_3d > score_thr
+    p_corners = pred.bboxes_3d.corners[keep].numpy()
+    p_labels, p_scores = pred.labels_3d[keep].numpy(), pred.scores_3d[keep].numpy()
+    gt = sample.eval_ann_info
+    g_corners = gt['gt_bboxes_3d'].corners.numpy()
+    g_labels = gt['gt_labels_3d']
+    os.makedirs(out_dir, exist_ok=True)
+    tiles = []
+    for v in np.linspace(0, len(x['imgs']) - 1, n_views).astype(int):
+        img = x['imgs'][v].permute(1, 2, 0).numpy()
+        K, P = x['cam2img'][v].numpy(), x['cam2world'][v].numpy()
+        img = draw_boxes(img, g_corners, K, P, g_labels, None, thickness=1)
+        img = draw_boxes(img, p_corners, K, P, p_labels, classes, p_scores, thickness=2)
+        tiles.append(img)
+    views = osp.join(out_dir, f'{scene_id}_views.png')
+    cv2.imwrite(views, np.concatenate(tiles, 1)[..., ::-1])
+    pts = geometry.depth_to_points(x['depths'][:, ::4, ::4], _sub(x['cam2img'], 4),
+                                   x['cam2world']).reshape(-1, 3).numpy()
+    bev = osp.join(out_dir, f'{scene_id}_bev.png')
+    birds_eye_view(bev, pts[(pts[:, 2] < 2.2) & (pts[:, 2] > 0.05)], g_corners, g_labels, classes,
+                   p_corners, p_labels, cams=x['cam2world'][:, :3, 3].numpy(),
+                   title=f'{scene_id}: GT (solid) and predictions > {score_thr} (dashed)')
+    paths = [views, bev]
+    if 'pred_depth' in sample:
+        pd, gd = sample.pred_depth.numpy(), sample.gt_depth.numpy()
+        rows = []
+        for v in np.linspace(0, len(pd) - 1, n_views).astype(int):
+            err = np.where(gd[v] > 0, np.abs(pd[v] - gd[v]), 0)
+            cm = lambda a, m: cv2.applyColorMap(  # noqa: E731
+                np.clip(a / m * 255, 0, 255).astype(np.uint8), cv2.COLORMAP_TURBO)
+            rows.append(np.concatenate([cm(pd[v], 6), cm(gd[v], 6), cm(err, 1.5)], 1))
+        grid = np.concatenate(rows, 0)
+        grid = cv2.resize(grid, (grid.shape[1] * 3, grid.shape[0] * 3),
+                          interpolation=cv2.INTER_NEAREST)
+        depth = osp.join(out_dir, f'{scene_id}_depth.png')
+        cv2.imwrite(depth, grid)  # columns: predicted, GT (0-6 m), |error| (0-1.5 m)
+        paths.append(depth)
+    return paths
+
+
+def _sub(K, s):
+    K = K.clone()
+    K[:, :2] /= s  # pixel u' of a [::s] subsampling is pixel s u'
+    return K
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument('config')
+    p.add_argument('checkpoint')
+    p.add_argument('--scene', required=True)
+    p.add_argument('--out', required=True)
+    p.add_argument('--score-thr', type=float, default=0.3)
+    p.add_argument('--views', type=int, default=4)
+    from mmengine.config import DictAction
+    p.add_argument('--cfg-options', nargs='+', action=DictAction)
+    a = p.parse_args(argv)
+    model, ds = build(a.config, a.checkpoint, a.cfg_options)
+    for path in visualize_scene(model, ds, a.scene, a.out, a.score_thr, a.views):
+        print(path)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
