@@ -12,6 +12,11 @@ model = dict(
     backprojector=dict(view_chunk=12),
     neck_3d=dict(in_channels=feat, out_channels=feat),
     bbox_head=dict(in_channels=feat),
+    # the Gaussian depth regulariser: 2 held-out targets rendered at 60x80 (half the input, as
+    # the paper renders 120x160 from 240x320) from the 3 nearest sources each
+    render_head=dict(type='GaussianRenderHead', in_channels=feat, sh_degree=2, num_sources=3,
+                     hidden=32),
+    render_loss_weight=1.0,
     backbone_view_chunk=12)
 optim_wrapper = dict(optimizer=dict(lr=1e-3))
 default_hooks = dict(logger=dict(interval=10))
@@ -20,9 +25,9 @@ test_evaluator = val_evaluator
 
 img_scale = (120, 160)
 train_pipeline = [
-    dict(type='MultiViewSampleViews', num_views=12, num_target_views=0, mode='random'),
+    dict(type='MultiViewSampleViews', num_views=12, num_target_views=2, mode='random'),
     dict(type='LoadMultiViewImages', load_depth=True),
-    dict(type='MultiViewResizePad', img_scale=img_scale),
+    dict(type='MultiViewResizePad', img_scale=img_scale, target_scale=(60, 80)),
     dict(type='VolumeOrigin', z_center=1.6, random_shift=(0.3, 0.3, 0.0)),
     dict(type='PackMultiViewInputs'),
 ]

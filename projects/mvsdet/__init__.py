@@ -10,5 +10,5 @@ EXPECTED_TRANSFORMS = ['MultiViewSampleViews', 'LoadMultiViewImages', 'MultiView
                        'VolumeOrigin', 'PackMultiViewInputs']
 EXPECTED_MODELS = ['MultiViewDataPreprocessor', 'MVSDet', 'MVSNeck', 'PSSWBackprojector',
                    'NaiveBackprojector', 'IndoorAnchorFreeHead', 'RotatedIoU3DLossCPU',
-                   'MobileNetV2ImageNet']
+                   'MobileNetV2ImageNet', 'GaussianRenderHead']
 EXPECTED_METRICS = ['DepthMetric']

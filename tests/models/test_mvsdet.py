@@ -136,3 +136,40 @@ def test_depth_metric_closed_form():
     r = m.compute_metrics(m.results)
     assert r['depth_rmse'] == pytest.approx(((0.25 + 0 + 1) / 3) ** 0.5)
     assert r['depth_absrel'] == pytest.approx((0.5 + 0 + 0.25) / 3)
+
+
+def test_render_head_none_is_the_same_detector(tiny_split):
+    """render_head=None: the same detection parameters and the same predictions."""
+    root, _ = tiny_split
+    cfg = Config.fromfile(TINY)
+    cfg.model.backbone.pretrained = False
+    torch.manual_seed(0)
+    with_r = MODELS.build(cfg.model)
+    cfg.model.render_head = None
+    torch.manual_seed(0)
+    without = MODELS.build(cfg.model)
+    a, b = with_r.state_dict(), without.state_dict()
+    assert [k for k in a if not k.startswith('render_head.')] == list(b)
+    assert all(torch.equal(a[k], b[k]) for k in b)
+    with_r.eval(), without.eval()
+    batch = _batch(root, without)
+    with torch.no_grad():
+        pa = with_r(**batch, mode='predict')[0]
+        pb = without(**batch, mode='predict')[0]
+    torch.testing.assert_close(pa.pred_instances_3d.scores_3d, pb.pred_instances_3d.scores_3d)
+    torch.testing.assert_close(pa.pred_depth, pb.pred_depth)
+
+
+def test_training_step_with_render_loss_reaches_depth(tiny_split):
+    root, _ = tiny_split
+    cfg = Config.fromfile(TINY)
+    cfg.model.backbone.pretrained = False
+    model = MODELS.build(cfg.model)
+    model.init_weights()
+    batch = _batch(root, model, test_mode=False)
+    assert batch['inputs']['target_imgs'].shape[1:] == (2, 3, 60, 80)
+    losses = model(**batch, mode='loss')
+    assert torch.isfinite(losses['loss_render']) and 'render_psnr' in losses
+    losses['loss_render'].backward()
+    g = model.depth_neck.regularizer.head.weight.grad
+    assert g is not None and g.abs().sum() > 0  # the photometric loss reaches the depth module

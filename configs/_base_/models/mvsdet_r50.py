@@ -1,5 +1,6 @@
 # MVSDet at the paper's scale: ResNet-50 + FPN (stride-4 level, 256 channels), 12 planes on
-# [0.2, 5.0] m, k = 3, delta = 0.2 m, 40 x 40 x 16 voxels of 0.16 x 0.16 x 0.2 m.
+# [0.2, 5.0] m, k = 3, delta = 0.2 m, 40 x 40 x 16 voxels of 0.16 x 0.16 x 0.2 m, Gaussian render
+# loss (weight 1) on 2 held-out target views.
 n_voxels = [40, 40, 16]
 voxel_size = [0.16, 0.16, 0.2]
 model = dict(
@@ -19,5 +20,8 @@ model = dict(
     bbox_head=dict(type='IndoorAnchorFreeHead', num_classes=18, in_channels=128, n_levels=3,
                    with_yaw=False, pts_assign_threshold=27, pts_center_threshold=18,
                    test_cfg=dict(nms_pre=1000, iou_thr=0.25, score_thr=0.01, max_per_scene=200)),
-    render_head=None,
+    # training only: renders the 2 target views (120x160) from the 3 nearest sources each
+    render_head=dict(type='GaussianRenderHead', in_channels=256, sh_degree=4, num_sources=3,
+                     hidden=64),
+    render_loss_weight=1.0,
     n_voxels=n_voxels, voxel_size=voxel_size, backbone_view_chunk=20)

@@ -1,4 +1,4 @@
-from . import backbones, backprojectors, heads, losses  # noqa: F401
+from . import backbones, backprojectors, heads, losses, render  # noqa: F401
 from .mvs_neck import MVSNeck
 from .mvsdet import MVSDet
 

@@ -77,7 +77,8 @@ class MVSDet(Base3DDetector):
         return torch.cat(out)
 
     def lift_scene(self, imgs, K, cam2world, origin):
-        """One scene: -> volume (C, X, Y, Z), valid (1, X, Y, Z), depth output dict or None, feats."""
+        """One scene: -> volume (C, X, Y, Z), valid (1, X, Y, Z) and a dict with the 2D ``feats``
+        (N, C, h, w), ``depth_out`` (MVSNeck output or None) and ``K`` (N, 3, 3) at (h, w)."""
         N, _, H, W = imgs.shape
         if K.shape != (N, 3, 3) or cam2world.shape != (N, 4, 4):
             raise ValueError(f'MVSDet: {N} images but cam2img {tuple(K.shape)} and cam2world '
@@ -92,33 +93,34 @@ class MVSDet(Base3DDetector):
         projection = geometry.projection_matrices(K_feat, cam2world)
         points = geometry.voxel_centers(origin.to(feats.dtype), self.n_voxels, self.voxel_size)
         volume, valid = self.backprojector(feats, topk_depth, topk_score, projection, points)
-        return volume, valid, depth_out, feats
+        return volume, valid, dict(feats=feats, depth_out=depth_out, K=K_feat)
 
     def extract_feat(self, batch_inputs_dict: dict, batch_data_samples):
-        """-> 3D neck levels, valid masks (B, 1, X, Y, Z), origins (B, 3), per-scene depth outputs,
-        per-scene 2D features."""
+        """-> 3D neck levels, valid masks (B, 1, X, Y, Z), origins (B, 3), per-scene dicts
+        (see :meth:`lift_scene`)."""
         imgs = batch_inputs_dict['imgs']
-        vols, valids, depths, feats2d = [], [], [], []
+        vols, valids, scenes = [], [], []
         origins = torch.stack([torch.as_tensor(s.metainfo['origin'], device=imgs.device)
                                for s in batch_data_samples]).float()
         for b in range(imgs.shape[0]):
-            v, m, d, f = self.lift_scene(imgs[b], batch_inputs_dict['cam2img'][b],
-                                         batch_inputs_dict['cam2world'][b], origins[b])
+            v, m, sc = self.lift_scene(imgs[b], batch_inputs_dict['cam2img'][b],
+                                       batch_inputs_dict['cam2world'][b], origins[b])
             vols.append(v)
             valids.append(m)
-            depths.append(d)
-            feats2d.append(f)
+            scenes.append(sc)
         x = self.neck_3d(torch.stack(vols))
-        return x, torch.stack(valids), origins, depths, feats2d
+        return x, torch.stack(valids), origins, scenes
 
     # -- modes --------------------------------------------------------------------------------------
     def loss(self, batch_inputs_dict: dict, batch_data_samples: List, **kwargs) -> dict:
-        x, valids, origins, depths, feats2d = self.extract_feat(batch_inputs_dict,
-                                                                batch_data_samples)
+        x, valids, origins, scenes = self.extract_feat(batch_inputs_dict, batch_data_samples)
         losses = self.bbox_head.loss(x, valids, origins,
                                      [s.gt_instances_3d for s in batch_data_samples])
         if self.render_head is not None:
-            r = self.render_head.loss(batch_inputs_dict, feats2d, depths, batch_data_samples)
+            pre = self.data_preprocessor
+            for b, sc in enumerate(scenes):  # the source images in [0, 1] for the colours
+                sc['rgb'] = ((batch_inputs_dict['imgs'][b] * pre.std + pre.mean) / 255).clamp(0, 1)
+            r = self.render_head.loss(scenes, batch_inputs_dict)
             losses.update({k: v * self.render_loss_weight if k.startswith('loss') else v
                            for k, v in r.items()})
         for k, v in losses.items():
@@ -128,14 +130,14 @@ class MVSDet(Base3DDetector):
         return losses
 
     def predict(self, batch_inputs_dict: dict, batch_data_samples: List, **kwargs):
-        x, valids, origins, depths, _ = self.extract_feat(batch_inputs_dict, batch_data_samples)
+        x, valids, origins, scenes = self.extract_feat(batch_inputs_dict, batch_data_samples)
         results = self.bbox_head.predict(x, valids, origins)
         samples = self.add_pred_to_datasample(batch_data_samples, results)
         gt_depth = batch_inputs_dict.get('depths')
         for b, s in enumerate(samples):
-            if depths[b] is None:
+            if scenes[b]['depth_out'] is None:
                 continue
-            s.pred_depth = depths[b]['depth'].detach()
+            s.pred_depth = scenes[b]['depth_out']['depth'].detach()
             if gt_depth is not None:
                 # GT at the feature map's pixel centres (nearest-exact: centre-aligned)
                 s.gt_depth = F.interpolate(gt_depth[b][:, None], size=s.pred_depth.shape[-2:],
