@@ -219,3 +219,16 @@ def nearest_pixels(points: torch.Tensor, projection: torch.Tensor, h: int,
     valid &= torch.isfinite(uv).all(-1)
     pix = torch.where(valid, row * w + col, torch.zeros_like(col)).long()
     return pix, depth, valid
+
+
+def check_cameras(n: int, K: torch.Tensor, cam2world: torch.Tensor, who: str,
+                  what: str = 'images') -> None:
+    """Raise a ValueError naming ``who`` unless K is (n, 3, 3) finite and invertible and cam2world
+    is (n, 4, 4) finite."""
+    if K.shape != (n, 3, 3) or cam2world.shape != (n, 4, 4):
+        raise ValueError(f'{who}: {n} {what} but cam2img {tuple(K.shape)} and cam2world '
+                         f'{tuple(cam2world.shape)}')
+    if not (torch.isfinite(K).all() and torch.isfinite(cam2world).all()):
+        raise ValueError(f'{who}: non-finite camera matrices')
+    if torch.linalg.det(K.double()).abs().min() < 1e-12:
+        raise ValueError(f'{who}: singular intrinsics')

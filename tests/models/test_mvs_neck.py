@@ -48,22 +48,28 @@ def test_plane_warps_onto_reference_at_its_plane(m):
     d = neck.planes[m].item()
     imgs, poses = _scene(d)
     Ks = K[None].repeat(3, 1, 1)
-    cost = neck.variance_cost(imgs, Ks, poses, torch.tensor([0]), torch.tensor([[1, 2]]))
+    cost, vis = neck.variance_cost(imgs, Ks, poses, torch.tensor([0]), torch.tensor([[1, 2]]))
     cost = cost.sum(1)[0]  # (M, h, w)
+    assert vis.shape == (1, 1, 12, H, W) and vis[0, 0, m, 4:-4, 5:-5].min() == 1
+    # a (plane, pixel) that not every source sees carries no full matching evidence
+    cost = torch.where(vis[0, 0] == 1, cost, torch.full_like(cost, float('inf')))
     inner = cost[:, 4:-4, 5:-5]  # where both sources see the plane
     # at plane m the warped sources equal the reference: the variance vanishes (interpolation only)
-    assert inner[m].mean() < 1e-3 * inner.mean()
+    finite = inner[torch.isfinite(inner)]
+    assert inner[m].mean() < 1e-3 * finite.mean()
     assert (inner.argmin(0) == m).float().mean() > 0.97
 
 
 def test_outputs_contract_and_chunk_invariance():
+    # float64: in float32 the variance's clamp at 0 flips on round-off, which moves single
+    # gradients; the chunked and unchunked computations are the same mathematics
     torch.manual_seed(0)
     N, C = 5, 16
-    feats = torch.randn(N, C, H, W)
-    poses = torch.stack([_pose([0.0, 0.1 * i, 0.0], [0.3 * i, 0, 0]) for i in range(N)]).float()
-    Ks = K.float()[None].repeat(N, 1, 1)
-    a = MVSNeck(in_channels=C, num_planes=8, topk=3, view_chunk=1)
-    b = MVSNeck(in_channels=C, num_planes=8, topk=3, view_chunk=5)
+    feats = torch.randn(N, C, H, W, dtype=torch.float64)
+    poses = torch.stack([_pose([0.0, 0.1 * i, 0.0], [0.3 * i, 0, 0]) for i in range(N)])
+    Ks = K[None].repeat(N, 1, 1)
+    a = MVSNeck(in_channels=C, num_planes=8, topk=3, view_chunk=1).double()
+    b = MVSNeck(in_channels=C, num_planes=8, topk=3, view_chunk=5).double()
     b.load_state_dict(a.state_dict())
     fa = feats.clone().requires_grad_(True)
     fb = feats.clone().requires_grad_(True)
@@ -72,10 +78,10 @@ def test_outputs_contract_and_chunk_invariance():
         torch.testing.assert_close(oa[k], ob[k], rtol=1e-5, atol=1e-5)
     oa['depth'].sum().backward()
     ob['depth'].sum().backward()
-    torch.testing.assert_close(fa.grad, fb.grad, rtol=1e-4, atol=1e-6)
+    torch.testing.assert_close(fa.grad, fb.grad, rtol=1e-10, atol=1e-12)
     o = oa
     assert o['prob'].shape == (N, 8, H, W) and o['depth'].shape == (N, H, W)
-    torch.testing.assert_close(o['prob'].sum(1), torch.ones(N, H, W))
+    torch.testing.assert_close(o['prob'].sum(1), torch.ones(N, H, W, dtype=torch.float64))
     torch.testing.assert_close(o['depth'], (o['prob'] * o['plane_depth']).sum(1))
     # offsets keep each plane inside its own bin
     half = a.spacing / 2

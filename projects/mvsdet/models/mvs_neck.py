@@ -49,9 +49,10 @@ class MVSNeck(BaseModule):
 
     For every reference view: its ``num_neighbors`` nearest views by camera-centre distance are
     warped onto ``num_planes`` fronto-parallel planes uniform on ``depth_range`` with the planar
-    homographies (``geometry.plane_sweep_grid``); the variance over reference + warped sources
-    (running sums: no stack of warped volumes) goes through a shallow 3D U-Net giving per-plane
-    logits and offsets. ``prob`` = softmax over planes; ``plane_depth`` = d_m + offset_m with
+    homographies (``geometry.plane_sweep_grid``); the variance over the reference and the
+    warped sources that see each (plane, pixel) (running sums: no stack of warped volumes), with
+    that visibility as one more channel, goes through a shallow 3D U-Net giving per-plane logits
+    and offsets. ``prob`` = softmax over planes; ``plane_depth`` = d_m + offset_m with
     offset_m = (sigmoid - 0.5) * plane spacing (so each plane moves within its own bin); the
     expected depth is sum_m prob_m * plane_depth_m; proposals are the ``topk`` most probable planes.
 
@@ -80,7 +81,8 @@ class MVSNeck(BaseModule):
         self.reduce = nn.Sequential(nn.Conv2d(in_channels, match_channels, 3, 1, 1, bias=False),
                                     nn.BatchNorm2d(match_channels), nn.ReLU(inplace=True),
                                     nn.Conv2d(match_channels, match_channels, 1))
-        self.regularizer = CostRegularizer(match_channels, reg_channels)
+        # + 1 input channel: the visibility of each (plane, pixel) in the sources
+        self.regularizer = CostRegularizer(match_channels + 1, reg_channels)
         self.register_buffer('planes', torch.linspace(*self.depth_range, num_planes),
                              persistent=False)
 
@@ -89,30 +91,38 @@ class MVSNeck(BaseModule):
         return (self.depth_range[1] - self.depth_range[0]) / (self.num_planes - 1)
 
     def variance_cost(self, f: torch.Tensor, K: torch.Tensor, cam2world: torch.Tensor,
-                      ref: torch.Tensor, neighbors: torch.Tensor) -> torch.Tensor:
+                      ref: torch.Tensor, neighbors: torch.Tensor):
         """Variance cost of reference views ``ref`` (V,) against their ``neighbors`` (V, S).
 
+        Only source samples that land inside the source image (and in front of it) count: a
+        plane whose warp leaves a source image is not penalised by zero padding there.
+
         f (N, C, h, w) matching features, K (N, 3, 3) at feature resolution, cam2world (N, 4, 4)
-        -> (V, C, M, h, w).
+        -> cost (V, C, M, h, w) and visibility (V, 1, M, h, w): the fraction of the S sources
+        that see each (plane, pixel) (0 where none does, and the cost is then 0).
         """
         V, S = neighbors.shape
         C, h, w = f.shape[1:]
         M = self.num_planes
         x = f[ref].unsqueeze(2).expand(V, C, M, h, w)
         total, total_sq = x, x * x
+        count = torch.ones(V, 1, M, h, w, dtype=f.dtype, device=f.device)
         if S:
             ref2src = geometry.invert_rigid(cam2world[neighbors]) @ cam2world[ref][:, None]
-            grid, _ = geometry.plane_sweep_grid(K[ref], K[neighbors], ref2src,
-                                                self.planes.to(f.dtype), h, w)
+            grid, front = geometry.plane_sweep_grid(K[ref], K[neighbors], ref2src,
+                                                    self.planes.to(f.dtype), h, w)
+            inside = front & (grid.abs() <= 1).all(-1)  # (V, S, M, h, w)
             for s in range(S):
                 warped = F.grid_sample(f[neighbors[:, s]], grid[:, s].reshape(V, M * h, w, 2),
                                        mode='bilinear', padding_mode='zeros',
                                        align_corners=True).view(V, C, M, h, w)
-                total = total + warped
-                total_sq = total_sq + warped * warped
-        n = S + 1
-        mean = total / n
-        return (total_sq / n - mean * mean).clamp(min=0)
+                m = inside[:, s].unsqueeze(1).to(f.dtype)
+                total = total + warped * m
+                total_sq = total_sq + warped * warped * m
+                count = count + m
+        mean = total / count
+        var = (total_sq / count - mean * mean).clamp(min=0)
+        return var, (count - 1) / max(S, 1)
 
     def forward(self, feats: torch.Tensor, K: torch.Tensor,
                 cam2world: torch.Tensor) -> Dict[str, torch.Tensor]:
@@ -139,7 +149,8 @@ class MVSNeck(BaseModule):
         out = []
         for r0 in range(0, N, self.view_chunk):
             ref = torch.arange(r0, min(N, r0 + self.view_chunk), device=feats.device)
-            cost = self.variance_cost(f, K, cam2world, ref, nb[ref])
+            cost, vis = self.variance_cost(f, K, cam2world, ref, nb[ref])
+            cost = torch.cat([cost, vis], 1)
             if self.with_cp and self.training:
                 out.append(checkpoint(self.regularizer, cost, use_reentrant=False))
             else:

@@ -80,11 +80,7 @@ class MVSDet(Base3DDetector):
         """One scene: -> volume (C, X, Y, Z), valid (1, X, Y, Z) and a dict with the 2D ``feats``
         (N, C, h, w), ``depth_out`` (MVSNeck output or None) and ``K`` (N, 3, 3) at (h, w)."""
         N, _, H, W = imgs.shape
-        if K.shape != (N, 3, 3) or cam2world.shape != (N, 4, 4):
-            raise ValueError(f'MVSDet: {N} images but cam2img {tuple(K.shape)} and cam2world '
-                             f'{tuple(cam2world.shape)}')
-        if not (torch.isfinite(K).all() and torch.isfinite(cam2world).all()):
-            raise ValueError('MVSDet: non-finite camera matrices')
+        geometry.check_cameras(N, K, cam2world, 'MVSDet')
         feats = self.extract_2d(imgs)
         h, w = feats.shape[-2:]
         K_feat = geometry.scale_intrinsics(K, w / W, h / H)
