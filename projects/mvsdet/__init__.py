@@ -10,5 +10,6 @@ EXPECTED_TRANSFORMS = ['MultiViewSampleViews', 'LoadMultiViewImages', 'MultiView
                        'VolumeOrigin', 'PackMultiViewInputs']
 EXPECTED_MODELS = ['MultiViewDataPreprocessor', 'MVSDet', 'MVSNeck', 'PSSWBackprojector',
                    'NaiveBackprojector', 'IndoorAnchorFreeHead', 'RotatedIoU3DLossCPU',
-                   'MobileNetV2ImageNet', 'GaussianRenderHead']
+                   'MobileNetV2ImageNet', 'GaussianRenderHead', 'NeRFDetBackprojector',
+                   'NeRFRenderHead']
 EXPECTED_METRICS = ['DepthMetric']

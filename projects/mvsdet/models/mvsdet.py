@@ -20,7 +20,8 @@ class MVSDet(Base3DDetector):
         depth_neck: :class:`MVSNeck` config, or None for liftings that need no depth (ImVoxelNet).
         backprojector: a back-projector config (PSSW, naive, ...), same call for all.
         neck_3d: mmdet3d ``IndoorImVoxelNeck``; bbox_head: :class:`IndoorAnchorFreeHead`.
-        render_head: the Gaussian render head (training only), or None (off).
+        render_head: a render branch (training only): the Gaussian render head (MVSDet) or the
+            NeRF render head (NeRF-Det, through the lifting's density field); None = off.
         n_voxels, voxel_size: the volume (paper: 40 x 40 x 16 of 0.16 x 0.16 x 0.2 m), centred on
             each scene's ``origin`` (set by the ``VolumeOrigin`` transform).
         feature_stride: stride of FPN level 0 w.r.t. the input images.
@@ -116,7 +117,7 @@ class MVSDet(Base3DDetector):
             pre = self.data_preprocessor
             for b, sc in enumerate(scenes):  # the source images in [0, 1] for the colours
                 sc['rgb'] = ((batch_inputs_dict['imgs'][b] * pre.std + pre.mean) / 255).clamp(0, 1)
-            r = self.render_head.loss(scenes, batch_inputs_dict)
+            r = self.render_head.loss(scenes, batch_inputs_dict, self.backprojector)
             losses.update({k: v * self.render_loss_weight if k.startswith('loss') else v
                            for k, v in r.items()})
         for k, v in losses.items():

@@ -93,10 +93,11 @@ class GaussianRenderHead(BaseModule):
                                         tile_size=self.tile_size, max_per_tile=self.max_per_tile)
         return img
 
-    def loss(self, scenes: List[dict], batch_inputs: dict) -> dict:
+    def loss(self, scenes: List[dict], batch_inputs: dict, lifting=None) -> dict:
         """scenes: per scene dict(feats (N, C, h, w), depth_out (MVSNeck output), K (N, 3, 3) at
         (h, w), rgb (N, 3, H, W) in [0, 1]); batch_inputs: ``target_imgs`` (B, T, 3, Ht, Wt) in
-        [0, 1], ``target_cam2img``, ``target_cam2world``, ``cam2world``."""
+        [0, 1], ``target_cam2img``, ``target_cam2world``, ``cam2world``; the lifting module is
+        not needed here."""
         if 'target_imgs' not in batch_inputs:
             raise KeyError('GaussianRenderHead needs target views: set num_target_views > 0 in '
                            'MultiViewSampleViews')
