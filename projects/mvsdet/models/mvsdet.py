@@ -28,12 +28,15 @@ class MVSDet(Base3DDetector):
         backbone_view_chunk: views per backbone pass (memory knob for 100-view test scenes).
         allow_scratch_backbone: when the backbone's pretrained weights cannot be loaded, train from
             scratch (with a warning) instead of raising.
+        proposals_from_gt_depth: ablation upper bound: the back-projector gets the GT depth (at
+            the feature map's pixel centres, one proposal of score 1) instead of MVSNeck's.
     """
 
     def __init__(self, backbone, neck, backprojector, neck_3d, bbox_head, n_voxels, voxel_size,
                  depth_neck=None, render_head=None, render_loss_weight: float = 1.0,
                  feature_stride: int = 4, backbone_view_chunk: int = 20,
-                 allow_scratch_backbone: bool = False, data_preprocessor=None, train_cfg=None,
+                 allow_scratch_backbone: bool = False, proposals_from_gt_depth: bool = False,
+                 data_preprocessor=None, train_cfg=None,
                  test_cfg=None, init_cfg=None):
         super().__init__(data_preprocessor=data_preprocessor, init_cfg=init_cfg)
         self.backbone = MODELS.build(backbone)
@@ -49,6 +52,7 @@ class MVSDet(Base3DDetector):
         self.feature_stride = feature_stride
         self.backbone_view_chunk = backbone_view_chunk
         self.allow_scratch_backbone = allow_scratch_backbone
+        self.proposals_from_gt_depth = proposals_from_gt_depth
 
     def init_weights(self):
         try:
@@ -77,7 +81,7 @@ class MVSDet(Base3DDetector):
             out.append(self.neck(x)[0])
         return torch.cat(out)
 
-    def lift_scene(self, imgs, K, cam2world, origin):
+    def lift_scene(self, imgs, K, cam2world, origin, gt_depth=None):
         """One scene: -> volume (C, X, Y, Z), valid (1, X, Y, Z) and a dict with the 2D ``feats``
         (N, C, h, w), ``depth_out`` (MVSNeck output or None) and ``K`` (N, 3, 3) at (h, w)."""
         N, _, H, W = imgs.shape
@@ -87,6 +91,12 @@ class MVSDet(Base3DDetector):
         K_feat = geometry.scale_intrinsics(K, w / W, h / H)
         depth_out = self.depth_neck(feats, K_feat, cam2world) if self.depth_neck else None
         topk_depth, topk_score = self.backprojector.select_proposals(depth_out)
+        if self.proposals_from_gt_depth:
+            if gt_depth is None:
+                raise KeyError('proposals_from_gt_depth needs depth maps: LoadMultiViewImages('
+                               'load_depth=True)')
+            topk_depth = F.interpolate(gt_depth[:, None], size=(h, w), mode='nearest-exact')
+            topk_score = torch.ones_like(topk_depth)
         projection = geometry.projection_matrices(K_feat, cam2world)
         points = geometry.voxel_centers(origin.to(feats.dtype), self.n_voxels, self.voxel_size)
         volume, valid = self.backprojector(feats, topk_depth, topk_score, projection, points)
@@ -100,8 +110,9 @@ class MVSDet(Base3DDetector):
         origins = torch.stack([torch.as_tensor(s.metainfo['origin'], device=imgs.device)
                                for s in batch_data_samples]).float()
         for b in range(imgs.shape[0]):
+            gt = batch_inputs_dict['depths'][b] if 'depths' in batch_inputs_dict else None
             v, m, sc = self.lift_scene(imgs[b], batch_inputs_dict['cam2img'][b],
-                                       batch_inputs_dict['cam2world'][b], origins[b])
+                                       batch_inputs_dict['cam2world'][b], origins[b], gt)
             vols.append(v)
             valids.append(m)
             scenes.append(sc)

@@ -1,0 +1,233 @@
+"""SynthRooms benchmark: MVSDet, NeRF-Det and ImVoxelNet side by side, and the paper's ablations.
+
+    python tools/benchmark.py --suite main [--iters 600] [--data-root data/synthrooms] [--quick]
+    python tools/benchmark.py --suite ablations [--iters 300] [--quick]
+
+Every run trains one config from the same seed, on the same train split, with the same views and
+iterations, then tests on the val split (views chosen evenly: deterministic). Each run is its own
+subprocess, so its peak memory (resident set size, sampled every 20 ms; CUDA: max allocated) is its
+own. Writes ``results/synthrooms_<suite>.json`` (metrics as fractions, the exact command, git
+revision) and ``results/synthrooms_<suite>.md``. ``--quick`` uses a generated 4 + 2 scene split
+and a few iterations: a smoke test, not a result.
+"""
+import argparse
+import json
+import os
+import os.path as osp
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+
+ROOT = osp.dirname(osp.dirname(osp.abspath(__file__)))
+MV = 'configs/mvsdet/mvsdet_tiny_synthrooms.py'
+
+# name -> (config, cfg-options); the main suite and the paper's ablation tables (Sec. 4.4)
+SUITES = {
+    'main': [
+        ('mvsdet', MV, {}),
+        ('nerfdet', 'configs/nerfdet/nerfdet_tiny_synthrooms.py', {}),
+        ('imvoxelnet', 'configs/imvoxelnet/imvoxelnet_tiny_synthrooms.py', {}),
+    ],
+    'ablations': [
+        # probabilistic sampling / soft weighting (no render loss)
+        ('ps0_sw0', MV, {'model.render_head': None, 'model.backprojector.probabilistic_sampling':
+                         False, 'model.backprojector.soft_weighting': False}),
+        ('ps1_sw0', MV, {'model.render_head': None, 'model.backprojector.soft_weighting': False}),
+        ('ps0_sw1', MV, {'model.render_head': None,
+                         'model.backprojector.probabilistic_sampling': False}),
+        ('ps1_sw1', MV, {'model.render_head': None}),
+        # number of planes, with and without the Gaussian branch
+        *[(f'M{m}_gs{int(gs)}', MV, {'model.depth_neck.num_planes': m,
+                                     **({} if gs else {'model.render_head': None})})
+          for m in (8, 12, 16) for gs in (False, True)],
+        # number of proposals
+        *[(f'k{k}', MV, {'model.depth_neck.topk': k, 'model.backprojector.topk': k})
+          for k in (1, 3, 5)],
+        # depth placement (paper Fig. 7): MVSNet-style single placement at the expected depth of
+        # 16 planes, ours with 12 and 8 planes, and GT depth (the upper bound)
+        ('mvsnet_M16', MV, {'model.depth_neck.num_planes': 16,
+                            'model.backprojector.probabilistic_sampling': False}),
+        ('ours_M12', MV, {}),
+        ('ours_M8', MV, {'model.depth_neck.num_planes': 8}),
+        ('gt_depth', MV, {'model.proposals_from_gt_depth': True, 'model.render_head': None}),
+    ],
+}
+
+
+class PeakMemory:
+    """Peak resident memory of this process (GiB) while active; CUDA max-allocated on GPU."""
+
+    def __init__(self):
+        import psutil
+        self.proc, self.peak, self._stop = psutil.Process(), 0, threading.Event()
+
+    def __enter__(self):
+        import torch
+        if torch.cuda.is_available():
+            torch.cuda.reset_peak_memory_stats()
+        self.peak = self.proc.memory_info().rss
+        self.t = threading.Thread(target=self._run, daemon=True)
+        self.t.start()
+        return self
+
+    def _run(self):
+        while not self._stop.wait(0.02):
+            self.peak = max(self.peak, self.proc.memory_info().rss)
+
+    def __exit__(self, *exc):
+        import torch
+        self._stop.set()
+        self.t.join()
+        self.gib = self.peak / 2 ** 30
+        self.cuda_gib = torch.cuda.max_memory_allocated() / 2 ** 30 \
+            if torch.cuda.is_available() else None
+        return False
+
+
+def run_one(name, config, options, data_root, iters, work_dir, seed):
+    """Train + test one config in this process; returns its figures."""
+    import mvsdet  # noqa: F401
+    import torch
+    from mmengine.config import Config
+    from mmengine.runner import Runner
+    cfg = Config.fromfile(osp.join(ROOT, config))
+    cfg.merge_from_dict(options)
+    for loader in ('train_dataloader', 'val_dataloader', 'test_dataloader'):
+        cfg[loader].dataset.data_root = data_root
+    cfg.train_cfg = dict(type='IterBasedTrainLoop', max_iters=iters, val_interval=iters + 1)
+    cfg.param_scheduler = [dict(type='MultiStepLR', by_epoch=False, begin=0, end=iters,
+                                milestones=[int(iters * 0.75), int(iters * 0.92)], gamma=0.1)]
+    cfg.default_hooks.checkpoint = dict(type='CheckpointHook', interval=iters, by_epoch=False,
+                                        max_keep_ckpts=1)
+    cfg.default_hooks.logger = dict(type='LoggerHook', interval=max(1, min(50, iters // 10)))
+    cfg.log_processor = dict(by_epoch=False)
+    cfg.randomness = dict(seed=seed)
+    cfg.work_dir = work_dir
+    runner = Runner.from_cfg(cfg)
+    params = sum(p.numel() for p in runner.model.parameters())
+    with PeakMemory() as mem_train:
+        t = time.time()
+        runner.train()
+        train_s = time.time() - t
+    with PeakMemory() as mem_test:
+        t = time.time()
+        metrics = runner.test()
+        test_s = time.time() - t
+    n_test = len(runner.test_dataloader.dataset)
+    out = dict(name=name, config=config, options=options, iters=iters, params=params,
+               train_s_per_iter=train_s / iters, test_s_per_scene=test_s / n_test,
+               peak_train_gib=mem_train.gib, peak_test_gib=mem_test.gib,
+               peak_train_cuda_gib=mem_train.cuda_gib, peak_test_cuda_gib=mem_test.cuda_gib,
+               **{k: _finite(metrics[k]) for k in ('mAP_0.25', 'mAP_0.50', 'depth_rmse',
+                                                   'depth_absrel') if k in metrics})
+    del torch
+    return out
+
+
+def _finite(v):
+    """IndoorMetric reports NaN when a run predicts nothing: keep it as null in the JSON."""
+    v = float(v)
+    return v if v == v else None
+
+
+def _git_rev():
+    try:
+        return subprocess.run(['git', 'rev-parse', 'HEAD'], cwd=ROOT, capture_output=True,
+                              text=True, check=True).stdout.strip()
+    except Exception:  # noqa: BLE001
+        return None
+
+
+def _ensure_data(data_root, quick):
+    from mvsdet.data_tools.synthrooms import create_split
+    if quick:
+        for split, n, seed in (('train', 4, 1), ('val', 2, 2)):
+            create_split(data_root, split, n, 12, seed, workers=1, progress=False)
+        return
+    for split, n, seed in (('train', 200, 1), ('val', 50, 2)):
+        if not osp.exists(osp.join(data_root, f'synthrooms_infos_{split}.pkl')):
+            print(f'[benchmark] generating the default SynthRooms {split} split (seed {seed})')
+            create_split(data_root, split, n, 50, seed)
+
+
+def _table(results, suite):
+    cols = [('mAP@0.25', 'mAP_0.25', '{:.4f}'), ('mAP@0.5', 'mAP_0.50', '{:.4f}'),
+            ('depth RMSE (m)', 'depth_rmse', '{:.3f}'), ('train s/iter', 'train_s_per_iter',
+                                                          '{:.2f}'),
+            ('peak train GiB', 'peak_train_gib', '{:.2f}'), ('test s/scene', 'test_s_per_scene',
+                                                             '{:.2f}'),
+            ('peak test GiB', 'peak_test_gib', '{:.2f}'), ('params (M)', 'params', None)]
+    lines = ['| run | ' + ' | '.join(c[0] for c in cols) + ' |',
+             '| --- |' + ' --- |' * len(cols)]
+    for name, r in results.items():
+        cells = []
+        for _, key, fmt in cols:
+            v = r.get(key)
+            cells.append('-' if v is None else (f'{v / 1e6:.2f}' if key == 'params'
+                                                 else fmt.format(v)))
+        lines.append(f'| {name} | ' + ' | '.join(cells) + ' |')
+    return '\n'.join(lines)
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument('--suite', choices=sorted(SUITES), default='main')
+    p.add_argument('--iters', type=int, default=None, help='iterations per run '
+                   '(default: main 600, ablations 300)')
+    p.add_argument('--data-root', default=osp.join(ROOT, 'data/synthrooms'))
+    p.add_argument('--out-dir', default=osp.join(ROOT, 'results'))
+    p.add_argument('--work-dir', default=osp.join(ROOT, 'work_dirs/benchmark'))
+    p.add_argument('--seed', type=int, default=0)
+    p.add_argument('--only', nargs='+', help='run only these names of the suite')
+    p.add_argument('--quick', action='store_true', help='tiny data, 4 iterations: a smoke test')
+    p.add_argument('--run-one', help=argparse.SUPPRESS)
+    a = p.parse_args(argv)
+    if a.run_one:  # child process: one run, JSON on the last line of stdout
+        name, config, options = json.loads(a.run_one)
+        r = run_one(name, config, options, a.data_root, a.iters, a.work_dir, a.seed)
+        print('BENCHMARK_RESULT ' + json.dumps(r))
+        return 0
+    iters = a.iters or (4 if a.quick else {'main': 600, 'ablations': 300}[a.suite])
+    tmp = None
+    if a.quick:
+        tmp = tempfile.mkdtemp(prefix='mvsdet-bench-')
+        a.data_root = osp.join(tmp, 'data')
+        a.work_dir = osp.join(tmp, 'work')
+    sys.path.insert(0, ROOT)
+    _ensure_data(a.data_root, a.quick)
+    runs = [r for r in SUITES[a.suite] if not a.only or r[0] in a.only]
+    results = {}
+    t0 = time.time()
+    for i, (name, config, options) in enumerate(runs):
+        print(f'[benchmark] {i + 1}/{len(runs)} {name}: {config} {options or ""} '
+              f'({iters} iterations; {time.time() - t0:.0f}s elapsed)', flush=True)
+        cmd = [sys.executable, osp.abspath(__file__), '--run-one',
+               json.dumps([name, config, options]), '--iters', str(iters), '--data-root',
+               a.data_root, '--work-dir', osp.join(a.work_dir, name), '--seed', str(a.seed)]
+        proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
+        lines = [ln for ln in proc.stdout.splitlines() if ln.startswith('BENCHMARK_RESULT ')]
+        if proc.returncode != 0 or not lines:
+            sys.stderr.write(proc.stdout[-4000:] + proc.stderr[-4000:])
+            raise SystemExit(f'[benchmark] run {name} failed (exit {proc.returncode})')
+        results[name] = json.loads(lines[-1][len('BENCHMARK_RESULT '):])
+    out = dict(suite=a.suite, methods=results, iters=iters, quick=a.quick,
+               command=' '.join([osp.relpath(sys.executable, ROOT) if sys.executable.startswith(
+                   ROOT) else 'python', 'tools/benchmark.py'] + (argv or sys.argv[1:])),
+               git_rev=_git_rev(), data_root=a.data_root, seconds=time.time() - t0)
+    os.makedirs(a.out_dir, exist_ok=True)
+    stem = osp.join(a.out_dir, f'synthrooms_{a.suite}' + ('_quick' if a.quick else ''))
+    from mvsdet.data_tools.io import atomic_write_bytes
+    atomic_write_bytes(stem + '.json', json.dumps(out, indent=1).encode())
+    table = _table(results, a.suite)
+    atomic_write_bytes(stem + '.md', (f'# SynthRooms {a.suite} suite\n\n`{out["command"]}` at '
+                                      f'{out["git_rev"]}, {iters} iterations per run\n\n'
+                                      + table + '\n').encode())
+    print(table)
+    print(f'[benchmark] wrote {stem}.json and {stem}.md in {time.time() - t0:.0f}s')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
