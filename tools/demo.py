@@ -124,13 +124,15 @@ def main(argv=None):
     print(f'\n[demo] pictures: {views_png} (GT boxes on 4 views, depth below), {bev_png}')
     metrics, timing, ckpt = train_and_test(data, osp.join(a.out, 'work_dir'), a.epochs)
     print('\n[demo] MVSDet-tiny on SynthRooms val (measured in this run)')
+    per_iter = timing['train_s'] / timing['iters']
     print(f'  trained {timing["iters"]} iterations ({a.epochs} epochs x {len(train)} scenes, '
-          f'12 views at 120x160) in {timing["train_s"]:.0f}s ({timing["train_s"] / timing["iters"]:.2f} s/iter)')
+          f'12 views at 120x160) in {timing["train_s"]:.0f}s ({per_iter:.2f} s/iter)')
     print('  | mAP@0.25 | mAP@0.5 | depth RMSE (m) | depth AbsRel | test s/scene |')
     print('  | --- | --- | --- | --- | --- |')
-    print(f'  | {metrics["mAP_0.25"]:.4f} | {metrics["mAP_0.50"]:.4f} | {metrics["depth_rmse"]:.3f} '
-          f'| {metrics["depth_absrel"]:.3f} | {timing["test_s"] / len(val):.2f} |')
-    print('  (a short CPU schedule without the Gaussian depth regulariser; see the README status)')
+    m = metrics
+    print(f'  | {m["mAP_0.25"]:.4f} | {m["mAP_0.50"]:.4f} | {m["depth_rmse"]:.3f} '
+          f'| {m["depth_absrel"]:.3f} | {timing["test_s"] / len(val):.2f} |')
+    print('  (a short CPU schedule, Gaussian render branch on; see the README results)')
     sys.path.insert(0, osp.dirname(osp.abspath(__file__)))
     from visualize import build, visualize_scene
     model, ds = build(TINY, ckpt, {'test_dataloader.dataset.data_root': data})

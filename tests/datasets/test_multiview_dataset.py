@@ -1,6 +1,5 @@
 """The multi-view dataset, its transforms and the data preprocessor, on a generated tiny split."""
 import copy
-import os
 import os.path as osp
 import pickle
 

@@ -16,7 +16,7 @@ def test_lifting_matches_brute_force_mean_variance():
     m = NeRFDetBackprojector(in_channels=3, hidden=8, view_chunk=3).double()
     vol, valid = m(feats, None, None, proj, pts)
     f, P = feats.numpy(), proj.numpy()
-    C, (X, Y, Z) = 3, pts.shape[1:]
+    X, Y, Z = pts.shape[1:]
     for x in range(X):
         for y in range(Y):
             for z in range(Z):

@@ -1,4 +1,3 @@
-import torch
 from mmdet.models.losses.utils import weight_reduce_loss
 from mmdet3d.registry import MODELS
 from torch import nn
