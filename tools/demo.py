@@ -113,9 +113,8 @@ def main(argv=None):
     views_png = osp.join(a.out, 'gt_boxes_views.png')
     cv2.imwrite(views_png, grid[..., ::-1])
     from mvsdet import geometry
-    K8 = x['cam2img'].clone()
-    K8[:, :2] /= 8  # pixel u' of a [::8] subsampling is pixel 8 u'
-    pts = geometry.depth_to_points(x['depths'][:, ::8, ::8], K8,
+    pts = geometry.depth_to_points(x['depths'][:, ::8, ::8],
+                                   geometry.subsample_intrinsics(x['cam2img'], 8),
                                    x['cam2world']).reshape(-1, 3).numpy()
     bev_png = osp.join(a.out, 'gt_boxes_bev.png')
     birds_eye_view(bev_png, pts[pts[:, 2] < 2.2], corners, labels, classes,

@@ -61,7 +61,8 @@ def visualize_scene(model, ds, scene_id, out_dir, score_thr=0.3, n_views=4):
         tiles.append(img)
     views = osp.join(out_dir, f'{scene_id}_views.png')
     cv2.imwrite(views, np.concatenate(tiles, 1)[..., ::-1])
-    pts = geometry.depth_to_points(x['depths'][:, ::4, ::4], _sub(x['cam2img'], 4),
+    pts = geometry.depth_to_points(x['depths'][:, ::4, ::4],
+                                   geometry.subsample_intrinsics(x['cam2img'], 4),
                                    x['cam2world']).reshape(-1, 3).numpy()
     bev = osp.join(out_dir, f'{scene_id}_bev.png')
     birds_eye_view(bev, pts[(pts[:, 2] < 2.2) & (pts[:, 2] > 0.05)], g_corners, g_labels, classes,
@@ -83,12 +84,6 @@ def visualize_scene(model, ds, scene_id, out_dir, score_thr=0.3, n_views=4):
         cv2.imwrite(depth, grid)  # columns: predicted, GT (0-6 m), |error| (0-1.5 m)
         paths.append(depth)
     return paths
-
-
-def _sub(K, s):
-    K = K.clone()
-    K[:, :2] /= s  # pixel u' of a [::s] subsampling is pixel s u'
-    return K
 
 
 def main(argv=None):

@@ -32,6 +32,14 @@ def camera_centers(cam2world: torch.Tensor) -> torch.Tensor:
     return cam2world[..., :3, 3]
 
 
+def subsample_intrinsics(K: torch.Tensor, s: int) -> torch.Tensor:
+    """Intrinsics of an ``[::s, ::s]`` pixel subsampling (pixel u' is pixel s u' of the original,
+    unlike a resize). K (..., 3, 3) -> (..., 3, 3)."""
+    K = K.clone()
+    K[..., :2, :] /= s
+    return K
+
+
 def scale_intrinsics(K: torch.Tensor, sx: float, sy: float) -> torch.Tensor:
     """Intrinsics for an image resized by (sx, sy) (new = old * s). K (..., 3, 3) -> (..., 3, 3).
 
@@ -100,15 +108,6 @@ def depth_to_points(depth: torch.Tensor, K: torch.Tensor, cam2world: torch.Tenso
     o, d = pixel_rays(K, cam2world, h, w)
     pts = o[:, None] + d * depth.reshape(N, -1, 1)
     return pts.reshape(N, h, w, 3)
-
-
-def depth_to_ray_distance(depth: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
-    """Camera z-depth -> Euclidean distance along each pixel's ray. depth (N, h, w), K (N, 3, 3)."""
-    N, h, w = depth.shape
-    q = pixel_grid(h, w, K.dtype, K.device)
-    dirs = torch.linalg.solve(K, q.unsqueeze(0).expand(N, -1, -1))
-    norm = (dirs / dirs[:, 2:3]).norm(dim=1)  # (N, P)
-    return depth * norm.reshape(N, h, w)
 
 
 def nearest_views(cam2world: torch.Tensor, k: int) -> torch.Tensor:

@@ -137,13 +137,7 @@ class MVSNeck(BaseModule):
             probabilities, highest first).
         """
         N, _, h, w = feats.shape
-        if K.shape != (N, 3, 3) or cam2world.shape != (N, 4, 4):
-            raise ValueError(f'MVSNeck: {N} feature maps but K {tuple(K.shape)} and cam2world '
-                             f'{tuple(cam2world.shape)}')
-        if not (torch.isfinite(K).all() and torch.isfinite(cam2world).all()):
-            raise ValueError('MVSNeck: non-finite camera matrices')
-        if torch.linalg.det(K.double()).abs().min() < 1e-12:
-            raise ValueError('MVSNeck: singular intrinsics')
+        geometry.check_cameras(N, K, cam2world, 'MVSNeck', 'feature maps')
         f = self.reduce(feats)
         nb = geometry.nearest_views(cam2world, self.num_neighbors).to(feats.device)
         out = []

@@ -107,7 +107,7 @@ def _render_dense(mean2d, conic, opac, colors, order, H, W):
     return rgb.reshape(H, W, 3), acc.reshape(H, W), 0
 
 
-def _render_tiled(mean2d, conic, opac, colors, depth, radius, idx, H, W, tile, max_per_tile,
+def _render_tiled(mean2d, conic, opac, colors, radius, idx, H, W, tile, max_per_tile,
                   tile_chunk):
     device = mean2d.device
     tw, th = (W + tile - 1) // tile, (H + tile - 1) // tile
@@ -208,7 +208,7 @@ def rasterize_gaussians(means: torch.Tensor, quats: torch.Tensor, scales: torch.
     if tile_size is None:
         img, acc, dropped = _render_dense(mean2d, conic, opacities, colors, idx, height, width)
     else:
-        img, acc, dropped = _render_tiled(mean2d, conic, opacities, colors, depth, radius, idx,
+        img, acc, dropped = _render_tiled(mean2d, conic, opacities, colors, radius, idx,
                                           height, width, tile_size, max_per_tile, tile_chunk)
     if dropped:
         print_log(f'rasterize_gaussians: {dropped} tile entries beyond max_per_tile='
