@@ -1,7 +1,7 @@
 """SynthRooms benchmark: MVSDet, NeRF-Det and ImVoxelNet side by side, and the paper's ablations.
 
     python tools/benchmark.py --suite main [--iters 600] [--data-root data/synthrooms] [--quick]
-    python tools/benchmark.py --suite ablations [--iters 300] [--quick]
+    python tools/benchmark.py --suite ablations [--iters 200] [--quick]
 
 Every run trains one config from the same seed, on the same train split, with the same views and
 iterations, then tests on the val split (views chosen evenly: deterministic). Each run is its own
@@ -126,6 +126,14 @@ def run_one(name, config, options, data_root, iters, work_dir, seed):
     return out
 
 
+def _run_key(config, options):
+    """The merged config as text: runs that differ only in how a default is spelled are one run."""
+    from mmengine.config import Config
+    cfg = Config.fromfile(osp.join(ROOT, config))
+    cfg.merge_from_dict(options)
+    return cfg.pretty_text
+
+
 def _finite(v):
     """IndoorMetric reports NaN when a run predicts nothing: keep it as null in the JSON."""
     v = float(v)
@@ -152,21 +160,54 @@ def _ensure_data(data_root, quick):
             create_split(data_root, split, n, 50, seed)
 
 
+# the paper's ablation tables (Sec. 4.4, Tab. 3-5, Fig. 7): title, runs, memory reference run
+SECTIONS = {
+    'ablations': [
+        ('Probabilistic sampling (PS) / soft weighting (SW), no render loss',
+         ['ps0_sw0', 'ps1_sw0', 'ps0_sw1', 'ps1_sw1'], None),
+        ('Number of planes M, with (gs1) and without (gs0) the Gaussian branch',
+         [f'M{m}_gs{g}' for m in (8, 12, 16) for g in (0, 1)], 'M12_gs0'),
+        ('Number of depth proposals k', ['k1', 'k3', 'k5'], None),
+        ('Depth placement (paper Fig. 7); gt_depth places at GT depth, its RMSE column is the '
+         'unsupervised neck beside it', ['mvsnet_M16', 'ours_M12', 'ours_M8', 'gt_depth'],
+         None),
+    ],
+}
+
+
 def _table(results, suite):
+    """Markdown: one table for the main suite, the paper's tables for the ablations."""
+    if suite not in SECTIONS:
+        return _one_table(results, None)
+    parts = []
+    for title, names, ref in SECTIONS[suite]:
+        rows = {n: results[n] for n in names if n in results}
+        if rows:
+            parts.append(f'## {title}\n\n' + _one_table(rows, results.get(ref) if ref else None))
+    return '\n\n'.join(parts)
+
+
+def _one_table(results, ref):
     cols = [('mAP@0.25', 'mAP_0.25', '{:.4f}'), ('mAP@0.5', 'mAP_0.50', '{:.4f}'),
             ('depth RMSE (m)', 'depth_rmse', '{:.3f}'), ('train s/iter', 'train_s_per_iter',
                                                           '{:.2f}'),
             ('peak train GiB', 'peak_train_gib', '{:.2f}'), ('test s/scene', 'test_s_per_scene',
                                                              '{:.2f}'),
             ('peak test GiB', 'peak_test_gib', '{:.2f}'), ('params (M)', 'params', None)]
+    if ref is not None:  # the paper reports the memory cost of more planes as a delta
+        cols.insert(5, ('Δ train GiB', 'delta_train_gib', '{:+.2f}'))
     lines = ['| run | ' + ' | '.join(c[0] for c in cols) + ' |',
              '| --- |' + ' --- |' * len(cols)]
     for name, r in results.items():
         cells = []
+        if ref is not None:
+            r = dict(r, delta_train_gib=r['peak_train_gib'] - ref['peak_train_gib'])
         for _, key, fmt in cols:
             v = r.get(key)
             cells.append('-' if v is None else (f'{v / 1e6:.2f}' if key == 'params'
                                                  else fmt.format(v)))
+        if r.get('same_run_as'):
+            name = f'{name} (= {r["same_run_as"]})'
         lines.append(f'| {name} | ' + ' | '.join(cells) + ' |')
     return '\n'.join(lines)
 
@@ -175,7 +216,7 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument('--suite', choices=sorted(SUITES), default='main')
     p.add_argument('--iters', type=int, default=None, help='iterations per run '
-                   '(default: main 600, ablations 300)')
+                   '(default: main 600, ablations 200)')
     p.add_argument('--data-root', default=osp.join(ROOT, 'data/synthrooms'))
     p.add_argument('--out-dir', default=osp.join(ROOT, 'results'))
     p.add_argument('--work-dir', default=osp.join(ROOT, 'work_dirs/benchmark'))
@@ -189,7 +230,7 @@ def main(argv=None):
         r = run_one(name, config, options, a.data_root, a.iters, a.work_dir, a.seed)
         print('BENCHMARK_RESULT ' + json.dumps(r))
         return 0
-    iters = a.iters or (4 if a.quick else {'main': 600, 'ablations': 300}[a.suite])
+    iters = a.iters or (4 if a.quick else {'main': 600, 'ablations': 200}[a.suite])
     tmp = None
     if a.quick:
         tmp = tempfile.mkdtemp(prefix='mvsdet-bench-')
@@ -199,8 +240,15 @@ def main(argv=None):
     _ensure_data(a.data_root, a.quick)
     runs = [r for r in SUITES[a.suite] if not a.only or r[0] in a.only]
     results = {}
+    done = {}  # identical (config, options) across the paper's tables are trained once
     t0 = time.time()
+    stem = osp.join(a.out_dir, f'synthrooms_{a.suite}' + ('_quick' if a.quick else ''))
     for i, (name, config, options) in enumerate(runs):
+        key = _run_key(config, options)
+        if key in done:
+            results[name] = dict(results[done[key]], name=name, same_run_as=done[key])
+            print(f'[benchmark] {i + 1}/{len(runs)} {name}: same run as {done[key]}', flush=True)
+            continue
         print(f'[benchmark] {i + 1}/{len(runs)} {name}: {config} {options or ""} '
               f'({iters} iterations; {time.time() - t0:.0f}s elapsed)', flush=True)
         cmd = [sys.executable, osp.abspath(__file__), '--run-one',
@@ -212,21 +260,27 @@ def main(argv=None):
             sys.stderr.write(proc.stdout[-4000:] + proc.stderr[-4000:])
             raise SystemExit(f'[benchmark] run {name} failed (exit {proc.returncode})')
         results[name] = json.loads(lines[-1][len('BENCHMARK_RESULT '):])
+        done[key] = name
+        _write(stem, a, argv, results, iters, t0, partial=i + 1 < len(runs))
+    _write(stem, a, argv, results, iters, t0, partial=False)
+    print(_table(results, a.suite))
+    print(f'[benchmark] wrote {stem}.json and {stem}.md in {time.time() - t0:.0f}s')
+    return 0
+
+
+def _write(stem, a, argv, results, iters, t0, partial):
+    """Results so far, atomically: a run stopped half-way still leaves every finished figure."""
+    from mvsdet.data_tools.io import atomic_write_bytes
     out = dict(suite=a.suite, methods=results, iters=iters, quick=a.quick,
                command=' '.join([osp.relpath(sys.executable, ROOT) if sys.executable.startswith(
                    ROOT) else 'python', 'tools/benchmark.py'] + (argv or sys.argv[1:])),
-               git_rev=_git_rev(), data_root=a.data_root, seconds=time.time() - t0)
+               git_rev=_git_rev(), data_root=a.data_root, seconds=time.time() - t0,
+               partial=partial)
     os.makedirs(a.out_dir, exist_ok=True)
-    stem = osp.join(a.out_dir, f'synthrooms_{a.suite}' + ('_quick' if a.quick else ''))
-    from mvsdet.data_tools.io import atomic_write_bytes
     atomic_write_bytes(stem + '.json', json.dumps(out, indent=1).encode())
-    table = _table(results, a.suite)
-    atomic_write_bytes(stem + '.md', (f'# SynthRooms {a.suite} suite\n\n`{out["command"]}` at '
-                                      f'{out["git_rev"]}, {iters} iterations per run\n\n'
-                                      + table + '\n').encode())
-    print(table)
-    print(f'[benchmark] wrote {stem}.json and {stem}.md in {time.time() - t0:.0f}s')
-    return 0
+    head = (f'# SynthRooms {a.suite} suite' + (' (partial: still running)' if partial else '')
+            + f'\n\n`{out["command"]}` at {out["git_rev"]}, {iters} iterations per run\n\n')
+    atomic_write_bytes(stem + '.md', (head + _table(results, a.suite) + '\n').encode())
 
 
 if __name__ == '__main__':
