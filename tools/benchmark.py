@@ -17,7 +17,6 @@ import os.path as osp
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 
 ROOT = osp.dirname(osp.dirname(osp.abspath(__file__)))
@@ -56,42 +55,14 @@ SUITES = {
 }
 
 
-class PeakMemory:
-    """Peak resident memory of this process (GiB) while active; CUDA max-allocated on GPU."""
-
-    def __init__(self):
-        import psutil
-        self.proc, self.peak, self._stop = psutil.Process(), 0, threading.Event()
-
-    def __enter__(self):
-        import torch
-        if torch.cuda.is_available():
-            torch.cuda.reset_peak_memory_stats()
-        self.peak = self.proc.memory_info().rss
-        self.t = threading.Thread(target=self._run, daemon=True)
-        self.t.start()
-        return self
-
-    def _run(self):
-        while not self._stop.wait(0.02):
-            self.peak = max(self.peak, self.proc.memory_info().rss)
-
-    def __exit__(self, *exc):
-        import torch
-        self._stop.set()
-        self.t.join()
-        self.gib = self.peak / 2 ** 30
-        self.cuda_gib = torch.cuda.max_memory_allocated() / 2 ** 30 \
-            if torch.cuda.is_available() else None
-        return False
-
-
 def run_one(name, config, options, data_root, iters, work_dir, seed):
     """Train + test one config in this process; returns its figures."""
     import mvsdet  # noqa: F401
     import torch
     from mmengine.config import Config
     from mmengine.runner import Runner
+
+    from mvsdet.engine.profiling import PeakMemory
     cfg = Config.fromfile(osp.join(ROOT, config))
     cfg.merge_from_dict(options)
     for loader in ('train_dataloader', 'val_dataloader', 'test_dataloader'):

@@ -3,6 +3,8 @@
     python tools/train.py CONFIG [--work-dir DIR] [--resume [CKPT]] [--amp]
                           [--allow-scratch-backbone] [--cfg-options k=v ...]
                           [--launcher none|pytorch|slurm|mpi]
+
+Several processes: ``tools/dist_train.sh CONFIG NGPUS [args]`` (torchrun + mmengine's DDP).
 """
 import argparse
 import os
@@ -12,6 +14,7 @@ from mmengine.config import Config, DictAction
 from mmengine.runner import Runner
 
 import mvsdet  # noqa: F401  (registers the plugin and applies the stack fixes)
+from mvsdet.engine import compat
 
 
 def parse_args(argv=None):
@@ -54,6 +57,8 @@ def main(argv=None):
         cfg.resume, cfg.load_from = True, None
     elif a.resume is not None:
         cfg.resume, cfg.load_from = True, a.resume
+    # torchrun on a machine without CUDA: CPU processes over gloo (tests, debugging)
+    compat.distributed_cfg_for_device(cfg)
     runner = Runner.from_cfg(cfg)
     runner.train()
 

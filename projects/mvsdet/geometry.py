@@ -7,14 +7,34 @@ Conventions (shared by ScanNet, ARKitScenes and SynthRooms):
     integer coordinates (u = column, v = row);
   * a ``projection`` (..., 3, 4) = K @ world2cam[:3] maps world points to (u*d, v*d, d).
 
-All functions take torch tensors and broadcast over leading batch dimensions.
+All functions take torch tensors and broadcast over leading batch dimensions. Under
+``torch.autocast`` (mixed-precision training) the projection math still runs in float32.
 """
+import functools
 from typing import Tuple
 
 import numpy as np
 import torch
 
 
+def full_precision(fn):
+    """Run camera math in float32 even inside ``torch.autocast``: a half-precision projection is
+    off by whole pixels at these image sizes, and ``linalg.solve`` has no half kernels."""
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        dev = next((a.device.type for a in args if torch.is_tensor(a)), 'cpu')
+        if not torch.is_autocast_enabled(dev):
+            return fn(*args, **kwargs)
+
+        def cast(x):
+            return x.float() if torch.is_tensor(x) and x.dtype in (torch.float16,
+                                                                   torch.bfloat16) else x
+        with torch.autocast(dev, enabled=False):
+            return fn(*map(cast, args), **{k: cast(v) for k, v in kwargs.items()})
+    return wrapper
+
+
+@full_precision
 def invert_rigid(T: torch.Tensor) -> torch.Tensor:
     """Inverse of rigid transforms. T (..., 4, 4) -> (..., 4, 4), exact for [R|t] (no matrix inverse)."""
     R = T[..., :3, :3]
@@ -55,11 +75,13 @@ def scale_intrinsics(K: torch.Tensor, sx: float, sy: float) -> torch.Tensor:
     return K
 
 
+@full_precision
 def projection_matrices(K: torch.Tensor, cam2world: torch.Tensor) -> torch.Tensor:
     """World -> pixel projections. K (..., 3, 3), cam2world (..., 4, 4) -> (..., 3, 4)."""
     return K @ invert_rigid(cam2world)[..., :3, :]
 
 
+@full_precision
 def project_points(points: torch.Tensor, projection: torch.Tensor,
                    eps: float = 1e-6) -> Tuple[torch.Tensor, torch.Tensor]:
     """Project world points into views.
@@ -85,6 +107,7 @@ def pixel_grid(h: int, w: int, dtype=torch.float32, device=None) -> torch.Tensor
                                                                  device=device)])
 
 
+@full_precision
 def pixel_rays(K: torch.Tensor, cam2world: torch.Tensor, h: int,
                w: int) -> Tuple[torch.Tensor, torch.Tensor]:
     """World-space rays through pixel centres.
@@ -102,6 +125,7 @@ def pixel_rays(K: torch.Tensor, cam2world: torch.Tensor, h: int,
     return cam2world[:, :3, 3], dirs.transpose(1, 2)
 
 
+@full_precision
 def depth_to_points(depth: torch.Tensor, K: torch.Tensor, cam2world: torch.Tensor) -> torch.Tensor:
     """Back-project depth maps. depth (N, h, w), K (N, 3, 3), cam2world (N, 4, 4) -> (N, h, w, 3)."""
     N, h, w = depth.shape
@@ -125,6 +149,7 @@ def nearest_views(cam2world: torch.Tensor, k: int) -> torch.Tensor:
     return torch.sort(dist, dim=1, stable=True).indices[:, :k]
 
 
+@full_precision
 def plane_sweep_grid(K_ref: torch.Tensor, K_src: torch.Tensor, ref2src: torch.Tensor,
                      depths: torch.Tensor, h: int, w: int) -> torch.Tensor:
     """Sampling grid that warps source features onto fronto-parallel planes of the reference view.

@@ -173,3 +173,56 @@ def test_training_step_with_render_loss_reaches_depth(tiny_split):
     losses['loss_render'].backward()
     g = model.depth_neck.regularizer.head.weight.grad
     assert g is not None and g.abs().sum() > 0  # the photometric loss reaches the depth module
+
+
+def test_chunking_and_checkpointing_change_nothing(tiny_split):
+    """The memory knobs (view chunks of the cost volume and the lifting, activation checkpointing of
+    the regulariser; at test also the backbone's view chunks) leave losses, gradients and
+    predictions unchanged up to float rounding."""
+    root, _ = tiny_split
+
+    def build(chunk, with_cp, backbone_chunk=12):
+        cfg = Config.fromfile(TINY)
+        cfg.model.backbone.pretrained = False
+        cfg.model.depth_neck.update(view_chunk=chunk, with_cp=with_cp)
+        cfg.model.backprojector.view_chunk = chunk
+        cfg.model.backbone_view_chunk = backbone_chunk
+        cfg.model.bbox_head.test_cfg.score_thr = 0.0  # an untrained head: keep its boxes
+        torch.manual_seed(0)
+        m = MODELS.build(cfg.model)
+        m.init_weights()
+        return m
+    ref = build(12, False)
+    batch = _batch(root, ref, test_mode=False)
+    x, s = batch['inputs'], batch['data_samples']
+
+    def loss_and_grads(m):
+        torch.manual_seed(1)
+        losses = m(x, s, mode='loss')
+        sum(v for k, v in losses.items() if k.startswith('loss')).backward()
+        return losses, {n: p.grad for n, p in m.named_parameters() if p.grad is not None}
+    want, want_g = loss_and_grads(ref)
+    # training: BatchNorm sees all views of the backbone either way (its chunk stays whole)
+    got, got_g = loss_and_grads(build(5, True))
+    for k in want:
+        torch.testing.assert_close(got[k], want[k], rtol=1e-5, atol=1e-6, msg=k)
+    assert got_g.keys() == want_g.keys()
+    # per tensor, relative to its norm (summation order differs between chunkings), plus a floor
+    # for gradients that are zero in exact arithmetic (a bias before a shift-invariant BatchNorm
+    # or variance) and hold only rounding noise
+    scale = max(g.norm().item() for g in want_g.values())
+    bad = {k: ((got_g[k] - want_g[k]).norm() / want_g[k].norm().clamp(min=1e-12)).item()
+           for k in want_g
+           if (got_g[k] - want_g[k]).norm() > 1e-3 * want_g[k].norm() + 1e-6 * scale}
+    assert not bad, sorted(bad.items(), key=lambda kv: -kv[1])[:5]
+    # test: every chunk, the backbone's included (fresh models: training moved BN statistics)
+    ref, small = build(12, False), build(1, False, backbone_chunk=5)
+    tb = _batch(root, ref, test_mode=True)
+    with torch.no_grad():
+        a = ref.eval()(tb['inputs'], copy.deepcopy(tb['data_samples']), mode='predict')[0]
+        b = small.eval()(tb['inputs'], copy.deepcopy(tb['data_samples']), mode='predict')[0]
+    torch.testing.assert_close(b.pred_depth, a.pred_depth, rtol=1e-5, atol=1e-5)
+    pa, pb = a.pred_instances_3d, b.pred_instances_3d
+    assert len(pa.scores_3d) == len(pb.scores_3d) > 0
+    torch.testing.assert_close(pb.scores_3d, pa.scores_3d, rtol=1e-4, atol=1e-5)
+    torch.testing.assert_close(pb.bboxes_3d.tensor, pa.bboxes_3d.tensor, rtol=1e-4, atol=1e-4)

@@ -14,7 +14,7 @@ model = dict(
               num_outs=4),
     depth_neck=dict(type='MVSNeck', in_channels=256, match_channels=32, num_planes=12,
                     depth_range=(0.2, 5.0), num_neighbors=2, topk=3, reg_channels=(8, 16),
-                    view_chunk=8),
+                    view_chunk=4),  # test memory: the cost volume of 4 views at a time
     backprojector=dict(type='PSSWBackprojector', topk=3, delta=0.2, view_chunk=8),
     neck_3d=dict(type='IndoorImVoxelNeck', in_channels=256, out_channels=128, n_blocks=[1, 1, 1]),
     bbox_head=dict(type='IndoorAnchorFreeHead', num_classes=18, in_channels=128, n_levels=3,

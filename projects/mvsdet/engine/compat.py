@@ -10,6 +10,10 @@ Each fix is made where the fault lives, so every caller (Runner, tools, user cod
 * mmdet 3.3.0's ``FocalLoss`` falls back on CPU to a one-hot path that crashes on the background
   label -1 (the CUDA kernel treats any label outside ``[0, C)`` as background). We map negative
   labels to the background index ``C`` on that path only, which is exactly the CUDA semantics.
+* mmengine 0.10.7's PyTorch launcher calls ``torch.cuda.set_device`` unconditionally and its Runner
+  wraps the model in DDP with ``device_ids=[LOCAL_RANK]``: both fail on a machine without CUDA.
+  Without CUDA we initialise the process group with gloo (nccl needs GPUs) and
+  :func:`distributed_cfg_for_device` gives the Runner a DDP wrapper without device ids.
 * mmdet3d's IndoorMetric fails on numpy >= 2.4; we refuse to run there with a clear message
   (requirements pin numpy < 2 because nuscenes-devkit needs it anyway).
 """
@@ -63,6 +67,39 @@ def _patch_cpu_focal_loss():
     FocalLoss.forward = forward
 
 
+def _patch_cpu_distributed_init():
+    from mmengine.dist import utils as dist_utils
+
+    original = dist_utils._init_dist_pytorch
+    if getattr(original, '_mvsdet_patched', False):
+        return
+
+    @functools.wraps(original)
+    def init_dist_pytorch(backend, init_backend='torch', **kwargs):
+        if torch.cuda.is_available():
+            return original(backend, init_backend=init_backend, **kwargs)
+        import torch.distributed as torch_dist
+        if backend == 'nccl':
+            backend = 'gloo'  # nccl has no CPU transport
+        torch_dist.init_process_group(backend=backend, **kwargs)
+
+    init_dist_pytorch._mvsdet_patched = True
+    dist_utils._init_dist_pytorch = init_dist_pytorch
+
+
+def distributed_cfg_for_device(cfg) -> None:
+    """On a machine without CUDA, make a launched (distributed) config run on CPU processes:
+    gloo backend, and a DDP wrapper without device ids (keeps a user's model_wrapper_cfg)."""
+    if torch.cuda.is_available() or cfg.get('launcher', 'none') == 'none':
+        return
+    cfg.setdefault('env_cfg', {}).setdefault('dist_cfg', {})['backend'] = 'gloo'
+    wrapper = cfg.get('model_wrapper_cfg') or dict(
+        type='MMDistributedDataParallel', broadcast_buffers=False,
+        find_unused_parameters=cfg.get('find_unused_parameters', False))
+    wrapper['device_ids'] = None
+    cfg.model_wrapper_cfg = wrapper
+
+
 def apply():
     """Apply every fix once (idempotent)."""
     global _APPLIED
@@ -71,4 +108,5 @@ def apply():
     _check_numpy()
     _patch_checkpoint_loading()
     _patch_cpu_focal_loss()
+    _patch_cpu_distributed_init()
     _APPLIED = True

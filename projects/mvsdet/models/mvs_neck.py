@@ -138,7 +138,11 @@ class MVSNeck(BaseModule):
         """
         N, _, h, w = feats.shape
         geometry.check_cameras(N, K, cam2world, 'MVSNeck', 'feature maps')
-        f = self.reduce(feats)
+        if self.training:  # BatchNorm statistics over all views, as in an unchunked pass
+            f = self.reduce(feats)
+        else:  # running statistics: chunking is exact, and avoids a copy of all N input maps
+            f = torch.cat([self.reduce(feats[v0:v0 + self.view_chunk])
+                           for v0 in range(0, N, self.view_chunk)])
         nb = geometry.nearest_views(cam2world, self.num_neighbors).to(feats.device)
         out = []
         for r0 in range(0, N, self.view_chunk):

@@ -41,6 +41,11 @@ class MVSDet(Base3DDetector):
         super().__init__(data_preprocessor=data_preprocessor, init_cfg=init_cfg)
         self.backbone = MODELS.build(backbone)
         self.neck = MODELS.build(neck)
+        # only FPN level 0 feeds the lifting: the output convs of the other levels would hold
+        # parameters that never get a gradient (DDP would need find_unused_parameters) and cost
+        # FLOPs at every view; the lateral convs of all levels still feed level 0
+        for i in range(1, len(getattr(self.neck, 'fpn_convs', ()))):
+            self.neck.fpn_convs[i] = torch.nn.Identity()
         self.depth_neck = MODELS.build(depth_neck) if depth_neck else None
         self.backprojector = MODELS.build(backprojector)
         self.neck_3d = MODELS.build(neck_3d)
@@ -75,11 +80,15 @@ class MVSDet(Base3DDetector):
     # -- features ---------------------------------------------------------------------------------
     def extract_2d(self, imgs: torch.Tensor) -> torch.Tensor:
         """(N, 3, H, W) normalised images -> (N, C, H/4, W/4) FPN level 0, in view chunks."""
-        out = []
+        out = None
         for v0 in range(0, imgs.shape[0], self.backbone_view_chunk):
-            x = self.backbone(imgs[v0:v0 + self.backbone_view_chunk])
-            out.append(self.neck(x)[0])
-        return torch.cat(out)
+            x = self.neck(self.backbone(imgs[v0:v0 + self.backbone_view_chunk]))[0]
+            if v0 == 0 and x.shape[0] == imgs.shape[0]:
+                return x
+            if out is None:  # filled in place: a list + cat would hold the N maps twice
+                out = x.new_empty((imgs.shape[0], *x.shape[1:]))
+            out[v0:v0 + x.shape[0]] = x
+        return out
 
     def lift_scene(self, imgs, K, cam2world, origin, gt_depth=None):
         """One scene: -> volume (C, X, Y, Z), valid (1, X, Y, Z) and a dict with the 2D ``feats``

@@ -53,6 +53,9 @@ def weighted_pixel_sum(feats: torch.Tensor, pix: torch.Tensor, weight: torch.Ten
     """
     V, C, h, w = feats.shape
     P = pix.shape[1]
+    if torch.is_autocast_enabled(feats.device.type):  # sparse products have no half kernels
+        with torch.autocast(feats.device.type, enabled=False):
+            return weighted_pixel_sum(feats.float(), pix, weight.float(), mask)
     view, vox = mask.nonzero(as_tuple=True)
     if view.numel() == 0:
         return feats.new_zeros(P, C) + 0 * feats.sum() + 0 * weight.sum()  # keep the graph

@@ -187,6 +187,13 @@ def rasterize_gaussians(means: torch.Tensor, quats: torch.Tensor, scales: torch.
         image (H, W, 3), alpha (H, W) accumulated opacity, info dict (``dropped``: tile entries
         cut by ``max_per_tile``; ``backend``).
     """
+    if torch.is_autocast_enabled(means.device.type):
+        # alpha compositing of thousands of terms is not safe in half precision
+        with torch.autocast(means.device.type, enabled=False):
+            f = lambda x: x.float() if torch.is_tensor(x) else x  # noqa: E731
+            return rasterize_gaussians(
+                f(means), f(quats), f(scales), f(opacities), f(colors), f(viewmat), f(K), width,
+                height, backend, tile_size, max_per_tile, tile_chunk, near, f(background))
     if backend == 'auto':
         backend = 'torch'
         if means.is_cuda:
