@@ -192,8 +192,10 @@ def main(argv=None):
     p.add_argument('--out-dir', default=osp.join(ROOT, 'results'))
     p.add_argument('--work-dir', default=osp.join(ROOT, 'work_dirs/benchmark'))
     p.add_argument('--seed', type=int, default=0)
-    p.add_argument('--only', nargs='+', help='run only these names of the suite')
+    p.add_argument('--only', nargs='+', help='run only these names of the suite, in this order')
     p.add_argument('--quick', action='store_true', help='tiny data, 4 iterations: a smoke test')
+    p.add_argument('--resume', action='store_true',
+                   help='keep the finished runs of results/synthrooms_<suite>.json, run the rest')
     p.add_argument('--run-one', help=argparse.SUPPRESS)
     a = p.parse_args(argv)
     if a.run_one:  # child process: one run, JSON on the last line of stdout
@@ -209,13 +211,30 @@ def main(argv=None):
         a.work_dir = osp.join(tmp, 'work')
     sys.path.insert(0, ROOT)
     _ensure_data(a.data_root, a.quick)
-    runs = [r for r in SUITES[a.suite] if not a.only or r[0] in a.only]
+    by_name = {r[0]: r for r in SUITES[a.suite]}
+    unknown = [n for n in a.only or () if n not in by_name]
+    if unknown:
+        raise SystemExit(f'[benchmark] not in the {a.suite} suite: {unknown}')
+    runs = [by_name[n] for n in a.only] if a.only else SUITES[a.suite]  # --only: in its order
     results = {}
     done = {}  # identical (config, options) across the paper's tables are trained once
     t0 = time.time()
     stem = osp.join(a.out_dir, f'synthrooms_{a.suite}' + ('_quick' if a.quick else ''))
+    if a.resume and osp.exists(stem + '.json'):
+        with open(stem + '.json') as f:
+            prev = json.load(f)
+        if prev.get('iters') != iters:
+            raise SystemExit(f'[benchmark] --resume: {stem}.json has {prev.get("iters")} '
+                             f'iterations per run, this call {iters}')
+        for name, r in prev['methods'].items():
+            if 'same_run_as' not in r:
+                results[name] = r
+                done[_run_key(r['config'], r['options'])] = name
+        print(f'[benchmark] --resume: {sorted(results)} from {stem}.json')
     for i, (name, config, options) in enumerate(runs):
         key = _run_key(config, options)
+        if key in done and done[key] == name:
+            continue
         if key in done:
             results[name] = dict(results[done[key]], name=name, same_run_as=done[key])
             print(f'[benchmark] {i + 1}/{len(runs)} {name}: same run as {done[key]}', flush=True)
@@ -232,8 +251,14 @@ def main(argv=None):
             raise SystemExit(f'[benchmark] run {name} failed (exit {proc.returncode})')
         results[name] = json.loads(lines[-1][len('BENCHMARK_RESULT '):])
         done[key] = name
-        _write(stem, a, argv, results, iters, t0, partial=i + 1 < len(runs))
-    _write(stem, a, argv, results, iters, t0, partial=False)
+        _write(stem, a, argv, results, iters, t0, partial=True)
+    if not a.only or a.resume:  # the aliases of runs trained under another name
+        for name, config, options in SUITES[a.suite]:
+            key = _run_key(config, options)
+            if name not in results and key in done:
+                results[name] = dict(results[done[key]], name=name, same_run_as=done[key])
+        results = {n: results[n] for n in by_name if n in results}  # the suite's order
+    _write(stem, a, argv, results, iters, t0, partial=any(n not in results for n in by_name))
     print(_table(results, a.suite))
     print(f'[benchmark] wrote {stem}.json and {stem}.md in {time.time() - t0:.0f}s')
     return 0

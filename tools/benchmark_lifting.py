@@ -196,7 +196,8 @@ def whole_model(a, device):
         inputs = dict(imgs=imgs, cam2img=K[None].to(device), cam2world=c2w[None].to(device))
         sample = Det3DDataSample(metainfo=dict(origin=origin.tolist()))
         with torch.no_grad():
-            s, m, _ = timed(lambda: model.predict(inputs, [sample]), repeats=1, device=device)
+            s, m, _ = timed(lambda md=model, x=inputs: md.predict(x, [sample]), repeats=1,
+                            device=device)
         extra = m.cuda_extra_gib if m.cuda_extra_gib is not None else m.extra_gib
         out[name] = dict(seconds_per_scene=s, extra_gb=extra, peak_gb=m.cuda_gib or m.gib,
                          backbone_view_chunk=model.backbone_view_chunk)

@@ -1,7 +1,6 @@
 """Mixed precision: under torch.autocast the camera math stays float32 and the whole tiny model
 trains (forward + backward) with finite values close to the float32 run. CPU autocast (bf16)
 stands in for the GPU's fp16/bf16 here: the same autocast rules route the same ops."""
-import os.path as osp
 
 import pytest
 import torch

@@ -1,0 +1,114 @@
+"""Why does MVSNeck's depth learn so little? Measures, on val scenes, what limits plane sweeping.
+
+    python tools/diagnose_depth.py CONFIG [CKPT] [--data-root data/synthrooms] [--scenes 10]
+
+Per scene (views as the config's test pipeline picks them, depth at the feature map's size):
+  covisible      share of pixels whose GT surface point is seen by at least one of the 2 nearest
+                 views (inside the image, not occluded: its depth there agrees with that view's GT
+                 depth within 5 %) -- the most any matching cost can explain;
+  rgb_within1    share of pixels whose raw-RGB variance cost (the same warps, 3 colour channels)
+                 has its minimum within one plane of the GT plane;
+  net_within1    the same for the trained network's probability volume (argmax), if CKPT given;
+  net_rmse / const_rmse   expected-depth RMSE of the network vs the best constant depth.
+Prints one table row per scene and the means; the last line is a JSON object.
+"""
+import argparse
+import json
+import os.path as osp
+import sys
+
+import torch
+
+ROOT = osp.dirname(osp.dirname(osp.abspath(__file__)))
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument('config')
+    p.add_argument('checkpoint', nargs='?')
+    p.add_argument('--data-root', default=osp.join(ROOT, 'data/synthrooms'))
+    p.add_argument('--ann-file', default='synthrooms_infos_val.pkl')
+    p.add_argument('--scenes', type=int, default=10)
+    a = p.parse_args(argv)
+    sys.path.insert(0, ROOT)
+    import torch.nn.functional as F
+    from mmdet3d.registry import DATASETS, MODELS
+    from mmengine.config import Config
+    from mmengine.dataset import pseudo_collate
+    from mmengine.registry import init_default_scope
+    from mmengine.runner import load_checkpoint
+
+    from mvsdet import geometry
+    from mvsdet.models.mvs_neck import MVSNeck
+    init_default_scope('mmdet3d')
+    cfg = Config.fromfile(a.config)
+    cfg.model.backbone.pretrained = False
+    model = MODELS.build(cfg.model)
+    if a.checkpoint:
+        load_checkpoint(model, a.checkpoint, map_location='cpu', strict=False)
+    model.eval()
+    ds_cfg = cfg.test_dataloader.dataset
+    ds_cfg.update(data_root=a.data_root, ann_file=a.ann_file)
+    ds = DATASETS.build(ds_cfg)
+    neck = model.depth_neck
+    rgb_neck = MVSNeck(in_channels=3, match_channels=3, num_planes=neck.num_planes,
+                       depth_range=neck.depth_range, num_neighbors=neck.num_neighbors)
+    planes = neck.planes
+    rows = []
+    for i in range(min(a.scenes, len(ds))):
+        batch = model.data_preprocessor(pseudo_collate([ds[i]]), False)
+        x = batch['inputs']
+        imgs, K, c2w = x['imgs'][0], x['cam2img'][0], x['cam2world'][0]
+        N, _, H, W = imgs.shape
+        with torch.no_grad():
+            feats = model.extract_2d(imgs)
+            h, w = feats.shape[-2:]
+            Kf = geometry.scale_intrinsics(K, w / W, h / H)
+            gt = F.interpolate(x['depths'][0][:, None], size=(h, w), mode='nearest-exact')[:, 0]
+            valid = gt > 0
+            # co-visibility of the GT surface in the 2 nearest views
+            nb = geometry.nearest_views(c2w, neck.num_neighbors)
+            pts = geometry.depth_to_points(gt, Kf, c2w)  # (N, h, w, 3)
+            proj = geometry.projection_matrices(Kf, c2w)
+            seen = torch.zeros_like(valid)
+            for s in range(nb.shape[1]):
+                j = nb[:, s]
+                uv, d = zip(*[geometry.project_points(pts[v].reshape(-1, 3), proj[j[v]][None])
+                              for v in range(N)])
+                uv, d = torch.cat(uv), torch.cat(d)  # (N, P, 2), (N, P)
+                col, row = uv[..., 0].round(), uv[..., 1].round()
+                inside = (d > 0) & (col >= 0) & (col <= w - 1) & (row >= 0) & (row <= h - 1)
+                idx = (row.clamp(0, h - 1) * w + col.clamp(0, w - 1)).long()
+                there = gt[j].reshape(N, -1).gather(1, idx)
+                ok = inside & (there > 0) & ((there - d).abs() <= 0.05 * d)
+                seen |= ok.reshape(N, h, w)
+            gt_plane = (gt[:, None] - planes.view(1, -1, 1, 1)).abs().argmin(1)
+            small = F.interpolate(imgs, size=(h, w), mode='area')
+            cost, vis = rgb_neck.variance_cost(small, Kf, c2w, torch.arange(N), nb)
+            score = cost.mean(1)  # (N, M, h, w); planes no source sees cannot win
+            score = torch.where(vis[:, 0] > 0, score, torch.full_like(score, float('inf')))
+            rgb_plane = score.argmin(1)
+            out = neck(feats, Kf, c2w)
+            net_plane = out['prob'].argmax(1)
+            dv = gt[valid]
+            row = dict(scene=ds[i]['data_samples'].metainfo['scene_id'],
+                       covisible=float(seen[valid].float().mean()),
+                       rgb_within1=float(((rgb_plane - gt_plane).abs() <= 1)[valid].float()
+                                         .mean()),
+                       net_within1=float(((net_plane - gt_plane).abs() <= 1)[valid].float()
+                                         .mean()) if a.checkpoint else None,
+                       net_rmse=float((out['depth'][valid] - dv).square().mean().sqrt())
+                       if a.checkpoint else None,
+                       const_rmse=float((dv - dv.mean()).square().mean().sqrt()))
+        rows.append(row)
+        print(' '.join(f'{k}={v:.3f}' if isinstance(v, float) else f'{k}={v}'
+                       for k, v in row.items()), flush=True)
+    keys = [k for k in rows[0] if k != 'scene' and rows[0][k] is not None]
+    mean = {k: sum(r[k] for r in rows) / len(rows) for k in keys}
+    print('mean: ' + ' '.join(f'{k}={v:.3f}' for k, v in mean.items()))
+    print(json.dumps(dict(mean=mean, rows=rows, config=a.config, checkpoint=a.checkpoint)))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
