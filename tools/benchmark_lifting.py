@@ -278,7 +278,14 @@ def main(argv=None):
         targets.update(model_100views_within_8_gb=summary['model_100views_peak_gb'] <= 8,
                        model_not_above_nerfdet=summary['model_100views_peak_gb']
                        <= summary['nerfdet_model_100views_peak_gb'])
-    res.update(summary=summary, targets=targets, command='python tools/benchmark_lifting.py '
+    try:
+        import subprocess
+        rev = subprocess.run(['git', 'rev-parse', 'HEAD'], cwd=ROOT, capture_output=True,
+                             text=True, check=True).stdout.strip()
+    except Exception:  # noqa: BLE001  (not a git checkout)
+        rev = None
+    res.update(summary=summary, targets=targets, git_rev=rev,
+               command='python tools/benchmark_lifting.py '
                + ' '.join(argv if argv is not None else sys.argv[1:]))
     print('[lifting] targets: ' + ', '.join(f'{k} {"met" if v else "MISSED"}'
                                             for k, v in targets.items()))

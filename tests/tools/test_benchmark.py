@@ -23,3 +23,25 @@ def test_main_suite_quick(tmp_path):
     assert out['methods']['mvsdet']['depth_rmse'] > 0  # only MVSDet predicts depth
     assert 'depth_rmse' not in out['methods']['imvoxelnet']
     assert (tmp_path / 'synthrooms_main_quick.md').read_text().count('\n|') >= 4
+
+
+def test_ablation_runs_are_deduplicated_resumed_and_tabled(tmp_path):
+    def bench(*names, resume=False):
+        r = subprocess.run([sys.executable, osp.join(ROOT, 'tools/benchmark.py'), '--suite',
+                            'ablations', '--quick', '--iters', '1', '--out-dir', str(tmp_path),
+                            '--only', *names] + (['--resume'] if resume else []),
+                           capture_output=True, text=True, cwd=ROOT)
+        assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+        return r.stdout, json.loads((tmp_path / 'synthrooms_ablations_quick.json').read_text())
+    # M12_gs0 is ps1_sw1 spelled differently (num_planes=12 is the default): trained once
+    log, out = bench('ps1_sw1', 'M12_gs0')
+    assert log.count('iterations; ') == 1 and 'M12_gs0: same run as ps1_sw1' in log
+    assert out['methods']['M12_gs0']['same_run_as'] == 'ps1_sw1' and out['partial'] is True
+    first = out['methods']['ps1_sw1']
+    # --resume keeps the finished run and trains only what is new; k3 is the default model
+    log, out = bench('ps1_sw1', 'k3', 'ours_M12', resume=True)
+    assert log.count('iterations; ') == 1 and 'ours_M12: same run as k3' in log
+    assert out['methods']['ps1_sw1'] == first
+    assert {'ps1_sw1', 'M12_gs0', 'k3', 'ours_M12', 'M12_gs1'} <= set(out['methods'])
+    md = (tmp_path / 'synthrooms_ablations_quick.md').read_text()
+    assert '## Number of planes M' in md and 'Δ train GiB' in md and '(= ps1_sw1)' in md
