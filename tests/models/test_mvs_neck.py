@@ -60,6 +60,19 @@ def test_plane_warps_onto_reference_at_its_plane(m):
     assert (inner.argmin(0) == m).float().mean() > 0.97
 
 
+def test_test_time_in_place_path_equals_the_autograd_path():
+    torch.manual_seed(0)
+    N, C = 4, 8
+    feats = torch.randn(N, C, H, W, dtype=torch.float64)
+    poses = torch.stack([_pose([0.0, 0.1 * i, 0.0], [0.3 * i, 0, 0]) for i in range(N)])
+    neck = MVSNeck(in_channels=C, num_planes=8, topk=3, view_chunk=3).double().eval()
+    with torch.no_grad():
+        fast = neck(feats, K[None].repeat(N, 1, 1), poses)
+    slow = neck(feats, K[None].repeat(N, 1, 1), poses)
+    for k in fast:
+        torch.testing.assert_close(fast[k], slow[k].detach(), rtol=1e-9, atol=1e-9, msg=k)
+
+
 def test_outputs_contract_and_chunk_invariance():
     # float64: in float32 the variance's clamp at 0 flips on round-off, which moves single
     # gradients; the chunked and unchunked computations are the same mathematics

@@ -104,8 +104,11 @@ class MVSNeck(BaseModule):
         V, S = neighbors.shape
         C, h, w = f.shape[1:]
         M = self.num_planes
+        # without autograd (test) the sums accumulate in place: two (V, C, M, h, w) buffers
+        # instead of a fresh tensor per operation
+        inplace = not torch.is_grad_enabled()
         x = f[ref].unsqueeze(2).expand(V, C, M, h, w)
-        total, total_sq = x, x * x
+        total, total_sq = (x.clone(), x * x) if inplace else (x, x * x)
         count = torch.ones(V, 1, M, h, w, dtype=f.dtype, device=f.device)
         if S:
             ref2src = geometry.invert_rigid(cam2world[neighbors]) @ cam2world[ref][:, None]
@@ -117,11 +120,22 @@ class MVSNeck(BaseModule):
                                        mode='bilinear', padding_mode='zeros',
                                        align_corners=True).view(V, C, M, h, w)
                 m = inside[:, s].unsqueeze(1).to(f.dtype)
-                total = total + warped * m
-                total_sq = total_sq + warped * warped * m
-                count = count + m
-        mean = total / count
-        var = (total_sq / count - mean * mean).clamp(min=0)
+                if inplace:  # m is 0 / 1, so (warped m)^2 = warped^2 m
+                    warped.mul_(m)
+                    total.add_(warped)
+                    total_sq.addcmul_(warped, warped)
+                    count.add_(m)
+                else:
+                    total = total + warped * m
+                    total_sq = total_sq + warped * warped * m
+                    count = count + m
+                del warped
+        if inplace:
+            mean = total.div_(count)
+            var = total_sq.div_(count).sub_(mean * mean).clamp_(min=0)
+        else:
+            mean = total / count
+            var = (total_sq / count - mean * mean).clamp(min=0)
         return var, (count - 1) / max(S, 1)
 
     def forward(self, feats: torch.Tensor, K: torch.Tensor,
