@@ -14,7 +14,7 @@ a handheld loop in a SynthRooms room (realistic overlap), features random. Measu
   (d) the original MVSDet algorithm written for comparison: one dense (C, voxels) volume per view,
       held for all N views, Python loops over views and proposals;
   (e) the whole paper-scale test forward (ResNet-50 + FPN, 100 views of 240 x 320, backbone in view
-      chunks) of MVSDet and NeRF-Det, per scene.
+      chunks) of MVSDet, NeRF-Det and ImVoxelNet, per scene, each in a fresh subprocess.
 
 Memory is the peak resident set of this process during each block minus the resident set before
 it (kernel high-water mark, reset per block; see mvsdet.engine.profiling); on CUDA,
@@ -172,8 +172,34 @@ def lifting(a, device):
     return out
 
 
+MODELS_E = (('mvsdet', 'configs/mvsdet/mvsdet_r50_scannet.py'),
+            ('nerfdet', 'configs/nerfdet/nerfdet_r50_scannet.py'),
+            ('imvoxelnet', 'configs/imvoxelnet/imvoxelnet_r50_scannet.py'))
+
+
 def whole_model(a, device):
-    """(e) the paper-scale test forward of MVSDet and NeRF-Det, one scene each."""
+    """(e) each model in a fresh subprocess: a process that already ran (a)-(d) or another model
+    keeps allocator state (fragmented arenas, kernel caches) that moves a later peak by tenths of
+    a GB, enough to reorder models whose peaks are close."""
+    import subprocess
+    out = {}
+    for name, _ in MODELS_E:
+        cmd = [sys.executable, osp.abspath(__file__), '--device', str(device), '--model-one',
+               name, '--test-views', str(a.test_views), '--feat', *map(str, a.feat)] + (
+                   ['--quick'] if a.quick else [])
+        p = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
+        if p.returncode != 0:
+            raise RuntimeError(f'(e) {name} failed: {p.stderr[-2000:]}')
+        out[name] = json.loads(p.stdout.strip().splitlines()[-1])
+        r = out[name]
+        print(f'  (e) {name:<12s} {a.test_views} views {4 * a.feat[0]}x{4 * a.feat[1]}: '
+              f'{r["seconds_per_scene"]:7.2f} s/scene, peak {r["peak_gb"]:.2f} GB '
+              f'(+{r["extra_gb"]:.2f} GB over the loaded model)', flush=True)
+    return out
+
+
+def _whole_model_one(a, device, name):
+    """One model of (e) in this process -> its figures."""
     from mmdet3d.registry import MODELS
     from mmdet3d.structures import Det3DDataSample
     from mmengine.config import Config
@@ -181,9 +207,7 @@ def whole_model(a, device):
     from mvsdet.engine.profiling import timed
     out = {}
     H, W = 4 * a.feat[0], 4 * a.feat[1]
-    for name, path in (('mvsdet', 'configs/mvsdet/mvsdet_r50_scannet.py'),
-                       ('nerfdet', 'configs/nerfdet/nerfdet_r50_scannet.py'),
-                       ('imvoxelnet', 'configs/imvoxelnet/imvoxelnet_r50_scannet.py')):
+    for _, path in [m for m in MODELS_E if m[0] == name]:
         cfg = Config.fromfile(osp.join(ROOT, path))
         cfg.model.backbone.init_cfg = None  # weights do not change the cost; none are offline
         if a.quick:
@@ -199,11 +223,8 @@ def whole_model(a, device):
             s, m, _ = timed(lambda md=model, x=inputs: md.predict(x, [sample]), repeats=1,
                             device=device)
         extra = m.cuda_extra_gib if m.cuda_extra_gib is not None else m.extra_gib
-        out[name] = dict(seconds_per_scene=s, extra_gb=extra, peak_gb=m.cuda_gib or m.gib,
-                         backbone_view_chunk=model.backbone_view_chunk)
-        print(f'  (e) {name:<12s} {a.test_views} views {H}x{W}: {s:7.2f} s/scene, peak '
-              f'{out[name]["peak_gb"]:.2f} GB (+{extra:.2f} GB over the loaded model)', flush=True)
-        del model, imgs, inputs
+        out = dict(seconds_per_scene=s, extra_gb=extra, peak_gb=m.cuda_gib or m.gib,
+                   backbone_view_chunk=model.backbone_view_chunk)
     return out
 
 
@@ -222,6 +243,7 @@ def main(argv=None):
     p.add_argument('--skip-model', action='store_true', help='skip (e), the whole-model forward')
     p.add_argument('--skip-original', action='store_true', help='skip (d)')
     p.add_argument('--only-model', action='store_true', help='only (e) (no summary of (a)-(d))')
+    p.add_argument('--model-one', help=argparse.SUPPRESS)  # child process of (e)
     p.add_argument('--quick', action='store_true', help='small sizes (CI smoke test)')
     p.add_argument('--out', help='also write the JSON here')
     a = p.parse_args(argv)
@@ -239,8 +261,20 @@ def main(argv=None):
         view_chunk=a.view_chunk), quick=a.quick)
     if device.type == 'cuda':
         res['gpu'] = torch.cuda.get_device_name(device)
+    if a.model_one:
+        print(json.dumps(_whole_model_one(a, device, a.model_one)))
+        return 0
     if a.only_model:
         res['model'] = whole_model(a, device)
+        m = res['model']
+        res['targets'] = dict(model_100views_within_8_gb=m['mvsdet']['peak_gb'] <= 8,
+                              model_not_above_nerfdet=m['mvsdet']['peak_gb']
+                              <= m['nerfdet']['peak_gb'])
+        res['command'] = 'python tools/benchmark_lifting.py ' + ' '.join(
+            argv if argv is not None else sys.argv[1:])
+        if a.out:
+            from mvsdet.data_tools.io import atomic_write_bytes
+            atomic_write_bytes(a.out, json.dumps(res, indent=1).encode())
         print(json.dumps(res))
         return 0
     res['lifting'] = lifting(a, device)
