@@ -216,6 +216,7 @@ def main(argv=None):
     if unknown:
         raise SystemExit(f'[benchmark] not in the {a.suite} suite: {unknown}')
     runs = [by_name[n] for n in a.only] if a.only else SUITES[a.suite]  # --only: in its order
+    keys = {name: _run_key(config, options) for name, config, options in SUITES[a.suite]}
     results = {}
     done = {}  # identical (config, options) across the paper's tables are trained once
     t0 = time.time()
@@ -229,10 +230,10 @@ def main(argv=None):
         for name, r in prev['methods'].items():
             if 'same_run_as' not in r:
                 results[name] = r
-                done[_run_key(r['config'], r['options'])] = name
+                done[keys[name]] = name
         print(f'[benchmark] --resume: {sorted(results)} from {stem}.json')
     for i, (name, config, options) in enumerate(runs):
-        key = _run_key(config, options)
+        key = keys[name]
         if key in done and done[key] == name:
             continue
         if key in done:
@@ -253,8 +254,7 @@ def main(argv=None):
         done[key] = name
         _write(stem, a, argv, results, iters, t0, partial=True)
     if not a.only or a.resume:  # the aliases of runs trained under another name
-        for name, config, options in SUITES[a.suite]:
-            key = _run_key(config, options)
+        for name, key in keys.items():
             if name not in results and key in done:
                 results[name] = dict(results[done[key]], name=name, same_run_as=done[key])
         results = {n: results[n] for n in by_name if n in results}  # the suite's order

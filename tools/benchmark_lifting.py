@@ -312,13 +312,8 @@ def main(argv=None):
         targets.update(model_100views_within_8_gb=summary['model_100views_peak_gb'] <= 8,
                        model_not_above_nerfdet=summary['model_100views_peak_gb']
                        <= summary['nerfdet_model_100views_peak_gb'])
-    try:
-        import subprocess
-        rev = subprocess.run(['git', 'rev-parse', 'HEAD'], cwd=ROOT, capture_output=True,
-                             text=True, check=True).stdout.strip()
-    except Exception:  # noqa: BLE001  (not a git checkout)
-        rev = None
-    res.update(summary=summary, targets=targets, git_rev=rev,
+    from benchmark import _git_rev  # tools/benchmark.py, beside this script
+    res.update(summary=summary, targets=targets, git_rev=_git_rev(),
                command='python tools/benchmark_lifting.py '
                + ' '.join(argv if argv is not None else sys.argv[1:]))
     print('[lifting] targets: ' + ', '.join(f'{k} {"met" if v else "MISSED"}'

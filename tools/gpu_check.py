@@ -89,8 +89,9 @@ def _model_and_batch(device, quick, backend):
     from mmengine.config import Config
     from mmengine.structures import InstanceData
 
-    from mvsdet.data_tools.synthrooms import build_scene, sample_trajectory
-    import numpy as np
+    from benchmark_lifting import make_cameras  # tools/, beside this script
+
+    from mvsdet import geometry
     if quick:
         cfg = Config.fromfile(osp.join(ROOT, 'configs/mvsdet/mvsdet_tiny_synthrooms.py'))
         cfg.model.backbone.pretrained = False
@@ -104,20 +105,12 @@ def _model_and_batch(device, quick, backend):
     model = MODELS.build(cfg.model)
     model.init_weights()
     model.to(device).train()
-    rng = np.random.default_rng(0)
-    scene = build_scene(rng)
-    c2w = sample_trajectory(rng, scene, N + 2).float()
+    K, c2w, _ = make_cameras(N + 2, seed=0, image_hw=(H, W))
     src, tgt = [i for i in range(N + 2) if i not in (N // 3, 2 * N // 3)], [N // 3, 2 * N // 3]
-    f = 577.0 * W / 640
-
-    def K_at(h, w):
-        s = w / W
-        return torch.tensor([[f * s, 0, (w - 1) / 2], [0, f * s, (h - 1) / 2], [0, 0, 1.]])
     g = torch.Generator().manual_seed(0)
-    inputs = dict(imgs=torch.randn(1, N, 3, H, W, generator=g),
-                  cam2img=K_at(H, W).expand(1, N, 3, 3).clone(), cam2world=c2w[src][None],
-                  target_imgs=torch.rand(1, 2, 3, Ht, Wt, generator=g),
-                  target_cam2img=K_at(Ht, Wt).expand(1, 2, 3, 3).clone(),
+    inputs = dict(imgs=torch.randn(1, N, 3, H, W, generator=g), cam2img=K[src][None],
+                  cam2world=c2w[src][None], target_imgs=torch.rand(1, 2, 3, Ht, Wt, generator=g),
+                  target_cam2img=geometry.scale_intrinsics(K[tgt], Wt / W, Ht / H)[None],
                   target_cam2world=c2w[tgt][None])
     inputs = {k: v.to(device) for k, v in inputs.items()}
     boxes = torch.tensor([[0.5, 0.3, 0.5, 1.0, 0.8, 1.0], [-1.0, 0.8, 0.4, 0.6, 0.6, 0.8],

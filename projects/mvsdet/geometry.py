@@ -18,8 +18,9 @@ import torch
 
 
 def full_precision(fn):
-    """Run camera math in float32 even inside ``torch.autocast``: a half-precision projection is
-    off by whole pixels at these image sizes, and ``linalg.solve`` has no half kernels."""
+    """Run ``fn`` in float32 even inside ``torch.autocast`` (half / bf16 tensor arguments are cast
+    up): a half-precision projection is off by whole pixels at these image sizes, and
+    ``linalg.solve`` has no half kernels. Also used by the sparse lifting and the rasterizer."""
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
         dev = next((a.device.type for a in args if torch.is_tensor(a)), 'cpu')

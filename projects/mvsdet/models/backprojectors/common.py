@@ -9,6 +9,8 @@ features and the weights.
 """
 import torch
 
+from ...geometry import full_precision
+
 
 class _SparseRowGather(torch.autograd.Function):
     """out (P, C) = S @ F with S sparse (P x R) given by (rows, cols, values), F dense (R, C).
@@ -39,6 +41,7 @@ class _SparseRowGather(torch.autograd.Function):
         return g_vals, None, None, g_dense, None
 
 
+@full_precision  # sparse products have no half kernels
 def weighted_pixel_sum(feats: torch.Tensor, pix: torch.Tensor, weight: torch.Tensor,
                        mask: torch.Tensor) -> torch.Tensor:
     """Sum over views of weighted nearest-pixel features.
@@ -53,9 +56,6 @@ def weighted_pixel_sum(feats: torch.Tensor, pix: torch.Tensor, weight: torch.Ten
     """
     V, C, h, w = feats.shape
     P = pix.shape[1]
-    if torch.is_autocast_enabled(feats.device.type):  # sparse products have no half kernels
-        with torch.autocast(feats.device.type, enabled=False):
-            return weighted_pixel_sum(feats.float(), pix, weight.float(), mask)
     view, vox = mask.nonzero(as_tuple=True)
     if view.numel() == 0:
         return feats.new_zeros(P, C) + 0 * feats.sum() + 0 * weight.sum()  # keep the graph

@@ -19,6 +19,8 @@ from typing import Dict, Optional, Tuple
 import torch
 from mmengine.logging import print_log
 
+from ...geometry import full_precision
+
 ALPHA_MAX = 0.99
 ALPHA_MIN = 1.0 / 255  # contributions below this are skipped (as 3DGS / gsplat)
 DILATION = 0.3  # px^2 added to every 2D covariance (anti-aliasing, as 3DGS / gsplat)
@@ -167,6 +169,7 @@ def _render_tiled(mean2d, conic, opac, colors, radius, idx, H, W, tile, max_per_
     return img.reshape(H, W, 3), alp.reshape(H, W), dropped
 
 
+@full_precision  # alpha compositing of thousands of terms is not safe in half precision
 def rasterize_gaussians(means: torch.Tensor, quats: torch.Tensor, scales: torch.Tensor,
                         opacities: torch.Tensor, colors: torch.Tensor, viewmat: torch.Tensor,
                         K: torch.Tensor, width: int, height: int, backend: str = 'auto',
@@ -187,13 +190,6 @@ def rasterize_gaussians(means: torch.Tensor, quats: torch.Tensor, scales: torch.
         image (H, W, 3), alpha (H, W) accumulated opacity, info dict (``dropped``: tile entries
         cut by ``max_per_tile``; ``backend``).
     """
-    if torch.is_autocast_enabled(means.device.type):
-        # alpha compositing of thousands of terms is not safe in half precision
-        with torch.autocast(means.device.type, enabled=False):
-            f = lambda x: x.float() if torch.is_tensor(x) else x  # noqa: E731
-            return rasterize_gaussians(
-                f(means), f(quats), f(scales), f(opacities), f(colors), f(viewmat), f(K), width,
-                height, backend, tile_size, max_per_tile, tile_chunk, near, f(background))
     if backend == 'auto':
         backend = 'torch'
         if means.is_cuda:
