@@ -2,6 +2,7 @@
 
     python tools/benchmark.py --suite main [--iters 600] [--data-root data/synthrooms] [--quick]
     python tools/benchmark.py --suite ablations [--iters 200] [--quick]
+    python tools/benchmark.py --suite gaussian [--iters 200]    # the ablations' Gaussian table alone
 
 Every run trains one config from the same seed, on the same train split, with the same views and
 iterations, then tests on the val split (views chosen evenly: deterministic). Each run is its own
@@ -28,7 +29,17 @@ SUITES = {
         ('mvsdet', MV, {}),
         ('nerfdet', 'configs/nerfdet/nerfdet_tiny_synthrooms.py', {}),
         ('imvoxelnet', 'configs/imvoxelnet/imvoxelnet_tiny_synthrooms.py', {}),
+        # the same MVSDet without its Gaussian render branch (paper Tab. 3's direction at M = 12)
+        ('mvsdet_no_render', MV, {'model.render_head': None}),
+        # diagnostic, not a method: the neck supervised by GT depth bounds what it can learn
+        # at this resolution and budget
+        ('mvsdet_gt_depth_supervised', MV, {'model.render_head': None,
+                                            'model.depth_supervision_weight': 1.0}),
     ],
+    # the paper's Gaussian table (Tab. 3) on its own, at the ablations' budget
+    'gaussian': [(f'M{m}_gs{int(gs)}', MV, {'model.depth_neck.num_planes': m,
+                                            **({} if gs else {'model.render_head': None})})
+                 for m in (8, 12, 16) for gs in (False, True)],
     'ablations': [
         # probabilistic sampling / soft weighting (no render loss)
         ('ps0_sw0', MV, {'model.render_head': None, 'model.backprojector.probabilistic_sampling':
@@ -92,7 +103,8 @@ def run_one(name, config, options, data_root, iters, work_dir, seed):
                peak_train_gib=mem_train.gib, peak_test_gib=mem_test.gib,
                peak_train_cuda_gib=mem_train.cuda_gib, peak_test_cuda_gib=mem_test.cuda_gib,
                **{k: _finite(metrics[k]) for k in ('mAP_0.25', 'mAP_0.50', 'depth_rmse',
-                                                   'depth_absrel') if k in metrics})
+                                                   'depth_absrel', 'depth_rmse_best_constant')
+                  if k in metrics})
     del torch
     return out
 
@@ -133,6 +145,10 @@ def _ensure_data(data_root, quick):
 
 # the paper's ablation tables (Sec. 4.4, Tab. 3-5, Fig. 7): title, runs, memory reference run
 SECTIONS = {
+    'gaussian': [
+        ('Number of planes M, with (gs1) and without (gs0) the Gaussian branch',
+         [f'M{m}_gs{g}' for m in (8, 12, 16) for g in (0, 1)], 'M12_gs0'),
+    ],
     'ablations': [
         ('Probabilistic sampling (PS) / soft weighting (SW), no render loss',
          ['ps0_sw0', 'ps1_sw0', 'ps0_sw1', 'ps1_sw1'], None),
@@ -160,13 +176,14 @@ def _table(results, suite):
 
 def _one_table(results, ref):
     cols = [('mAP@0.25', 'mAP_0.25', '{:.4f}'), ('mAP@0.5', 'mAP_0.50', '{:.4f}'),
-            ('depth RMSE (m)', 'depth_rmse', '{:.3f}'), ('train s/iter', 'train_s_per_iter',
-                                                          '{:.2f}'),
+            ('depth RMSE (m)', 'depth_rmse', '{:.3f}'),
+            ('constant-depth RMSE (m)', 'depth_rmse_best_constant', '{:.3f}'),
+            ('train s/iter', 'train_s_per_iter', '{:.2f}'),
             ('peak train GiB', 'peak_train_gib', '{:.2f}'), ('test s/scene', 'test_s_per_scene',
                                                              '{:.2f}'),
             ('peak test GiB', 'peak_test_gib', '{:.2f}'), ('params (M)', 'params', None)]
     if ref is not None:  # the paper reports the memory cost of more planes as a delta
-        cols.insert(5, ('Δ train GiB', 'delta_train_gib', '{:+.2f}'))
+        cols.insert(6, ('Δ train GiB', 'delta_train_gib', '{:+.2f}'))
     lines = ['| run | ' + ' | '.join(c[0] for c in cols) + ' |',
              '| --- |' + ' --- |' * len(cols)]
     for name, r in results.items():
@@ -187,7 +204,7 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument('--suite', choices=sorted(SUITES), default='main')
     p.add_argument('--iters', type=int, default=None, help='iterations per run '
-                   '(default: main 600, ablations 200)')
+                   '(default: main 600, ablations and gaussian 200)')
     p.add_argument('--data-root', default=osp.join(ROOT, 'data/synthrooms'))
     p.add_argument('--out-dir', default=osp.join(ROOT, 'results'))
     p.add_argument('--work-dir', default=osp.join(ROOT, 'work_dirs/benchmark'))
@@ -203,7 +220,7 @@ def main(argv=None):
         r = run_one(name, config, options, a.data_root, a.iters, a.work_dir, a.seed)
         print('BENCHMARK_RESULT ' + json.dumps(r))
         return 0
-    iters = a.iters or (4 if a.quick else {'main': 600, 'ablations': 200}[a.suite])
+    iters = a.iters or (4 if a.quick else {'main': 600, 'ablations': 200, 'gaussian': 200}[a.suite])
     tmp = None
     if a.quick:
         tmp = tempfile.mkdtemp(prefix='mvsdet-bench-')

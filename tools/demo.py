@@ -126,11 +126,13 @@ def main(argv=None):
     per_iter = timing['train_s'] / timing['iters']
     print(f'  trained {timing["iters"]} iterations ({a.epochs} epochs x {len(train)} scenes, '
           f'12 views at 120x160) in {timing["train_s"]:.0f}s ({per_iter:.2f} s/iter)')
-    print('  | mAP@0.25 | mAP@0.5 | depth RMSE (m) | depth AbsRel | test s/scene |')
-    print('  | --- | --- | --- | --- | --- |')
+    print('  | mAP@0.25 | mAP@0.5 | depth RMSE (m) | constant-depth RMSE (m) | depth AbsRel '
+          '| test s/scene |')
+    print('  | --- | --- | --- | --- | --- | --- |')
     m = metrics
     print(f'  | {m["mAP_0.25"]:.4f} | {m["mAP_0.50"]:.4f} | {m["depth_rmse"]:.3f} '
-          f'| {m["depth_absrel"]:.3f} | {timing["test_s"] / len(val):.2f} |')
+          f'| {m["depth_rmse_best_constant"]:.3f} | {m["depth_absrel"]:.3f} '
+          f'| {timing["test_s"] / len(val):.2f} |')
     print('  (a short CPU schedule, Gaussian render branch on; see the README results)')
     sys.path.insert(0, osp.dirname(osp.abspath(__file__)))
     from visualize import build, visualize_scene

@@ -6,10 +6,14 @@ Per scene (views as the config's test pipeline picks them, depth at the feature 
   covisible      share of pixels whose GT surface point is seen by at least one of the 2 nearest
                  views (inside the image, not occluded: its depth there agrees with that view's GT
                  depth within 5 %) -- the most any matching cost can explain;
-  rgb_within1    share of pixels whose raw-RGB variance cost (the same warps, 3 colour channels)
-                 has its minimum within one plane of the GT plane;
-  net_within1    the same for the trained network's probability volume (argmax), if CKPT given;
-  net_rmse / const_rmse   expected-depth RMSE of the network vs the best constant depth.
+  rgb_within1    share of pixels whose raw-RGB cost, exactly as the regulariser receives it
+                 (MVSNeck.variance_cost on the same warps, 3 colour channels; unseen planes get
+                 the pixel's worst cost), has its minimum within one plane of the GT plane;
+  rgb_within1_seen   the same with the (plane, pixel) pairs no source sees excluded;
+  const_within1  the best constant plane's share (one plane for all pixels of the scene);
+  net_within1    the network's probability volume (argmax), if CKPT given (else untrained);
+  net_rmse / const_rmse   expected-depth RMSE of the network vs the best constant depth (the GT
+                 mean of the scene), and rgb_rmse for the raw cost's argmin plane.
 Prints one table row per scene and the means; the last line is a JSON object.
 """
 import argparse
@@ -42,10 +46,13 @@ def main(argv=None):
     from mvsdet.models.mvs_neck import MVSNeck
     init_default_scope('mmdet3d')
     cfg = Config.fromfile(a.config)
-    cfg.model.backbone.pretrained = False
+    if a.checkpoint:  # every weight comes from the checkpoint
+        cfg.model.backbone.pretrained = False
     model = MODELS.build(cfg.model)
     if a.checkpoint:
-        load_checkpoint(model, a.checkpoint, map_location='cpu', strict=False)
+        load_checkpoint(model, a.checkpoint, map_location='cpu', strict=True)
+    else:  # the untrained network, as training starts from it
+        model.init_weights()
     model.eval()
     ds_cfg = cfg.test_dataloader.dataset
     ds_cfg.update(data_root=a.data_root, ann_file=a.ann_file)
@@ -85,25 +92,28 @@ def main(argv=None):
             gt_plane = (gt[:, None] - planes.view(1, -1, 1, 1)).abs().argmin(1)
             small = F.interpolate(imgs, size=(h, w), mode='area')
             cost, vis = rgb_neck.variance_cost(small, Kf, c2w, torch.arange(N), nb)
-            score = cost.mean(1)  # (N, M, h, w); planes no source sees cannot win
-            score = torch.where(vis[:, 0] > 0, score, torch.full_like(score, float('inf')))
-            rgb_plane = score.argmin(1)
+            score = cost.mean(1)  # (N, M, h, w): what the regulariser receives
+            seen_only = torch.where(vis[:, 0] > 0, score, torch.full_like(score, float('inf')))
             out = neck(feats, Kf, c2w)
-            net_plane = out['prob'].argmax(1)
+
+            def within1(plane):
+                return float(((plane - gt_plane).abs() <= 1)[valid].float().mean())
             dv = gt[valid]
             row = dict(scene=ds[i]['data_samples'].metainfo['scene_id'],
                        covisible=float(seen[valid].float().mean()),
-                       rgb_within1=float(((rgb_plane - gt_plane).abs() <= 1)[valid].float()
-                                         .mean()),
-                       net_within1=float(((net_plane - gt_plane).abs() <= 1)[valid].float()
-                                         .mean()) if a.checkpoint else None,
-                       net_rmse=float((out['depth'][valid] - dv).square().mean().sqrt())
-                       if a.checkpoint else None,
+                       rgb_within1=within1(score.argmin(1)),
+                       rgb_within1_seen=within1(seen_only.argmin(1)),
+                       const_within1=max(within1(torch.full_like(gt_plane, m))
+                                         for m in range(len(planes))),
+                       net_within1=within1(out['prob'].argmax(1)),
+                       rgb_rmse=float((planes[score.argmin(1)][valid] - dv).square().mean()
+                                      .sqrt()),
+                       net_rmse=float((out['depth'][valid] - dv).square().mean().sqrt()),
                        const_rmse=float((dv - dv.mean()).square().mean().sqrt()))
         rows.append(row)
         print(' '.join(f'{k}={v:.3f}' if isinstance(v, float) else f'{k}={v}'
                        for k, v in row.items()), flush=True)
-    keys = [k for k in rows[0] if k != 'scene' and rows[0][k] is not None]
+    keys = [k for k in rows[0] if k != 'scene']
     mean = {k: sum(r[k] for r in rows) / len(rows) for k in keys}
     print('mean: ' + ' '.join(f'{k}={v:.3f}' for k, v in mean.items()))
     print(json.dumps(dict(mean=mean, rows=rows, config=a.config, checkpoint=a.checkpoint)))

@@ -1,21 +1,42 @@
 """Test helper (imported by the distributed test's config through ``custom_imports``): every rank
-writes what it saw and where it ended to ``<work_dir>/rank<r>.pt``."""
+writes what it saw and where it ended to ``<work_dir>/rank<r>.pt``. ``fault`` breaks DDP's
+gradient all-reduce on purpose, so that the test can show its checks catch a real fault:
+'local' keeps each rank's own gradient, 'sum' all-reduces without averaging."""
 import os.path as osp
 
 import torch
+import torch.distributed as dist
 from mmengine.dist import get_rank
 from mmengine.hooks import Hook
 from mmengine.model import is_model_wrapper
 from mmengine.registry import HOOKS
 
 
+def _local(state, bucket):
+    fut = torch.futures.Future()
+    fut.set_result(bucket.buffer())
+    return fut
+
+
+def _sum(state, bucket):
+    return dist.all_reduce(bucket.buffer(), async_op=True).get_future().then(
+        lambda f: f.value()[0])
+
+
 @HOOKS.register_module(force=True)
 class RankRecordHook(Hook):
     """Per iteration: the rank-local losses and scene ids; after training: the parameters."""
 
+    def __init__(self, fault=None):
+        if fault not in (None, 'local', 'sum'):
+            raise ValueError(f"RankRecordHook: fault must be None, 'local' or 'sum', got {fault!r}")
+        self.fault = fault
+
     def before_train(self, runner):
         self.losses, self.scenes = [], []
         self.init = self._params(runner)
+        if self.fault:
+            runner.model.register_comm_hook(None, _local if self.fault == 'local' else _sum)
 
     @staticmethod
     def _params(runner):

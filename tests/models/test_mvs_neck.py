@@ -123,3 +123,152 @@ def test_bad_cameras_are_rejected():
         neck(f, Ks, bad)
     with pytest.raises(ValueError, match='singular'):
         neck(f, Ks * 0, P)
+
+
+# -- learnability on a generated SynthRooms scene ------------------------------------------------
+# 12 views at 120x160 (every other frame of a 24-frame loop: baselines like the tiny config's
+# 12 test views of 50 frames), matched at the feature map's 30x40 on raw RGB
+
+
+@pytest.fixture(scope='module')
+def room():
+    return make_room()
+
+
+def make_room():
+    import torch.nn.functional as F
+
+    from mvsdet.data_tools.synthrooms import generate_scene
+    g = generate_scene(seed=5, index=3, n_views=24, image_size=(120, 160), frames=range(0, 24, 2))
+    h, w = 30, 40
+    K = geometry.scale_intrinsics(torch.tensor(g['K'], dtype=torch.float32), w / 160, h / 120)
+    rgb = torch.tensor(g['rgb']).float().permute(0, 3, 1, 2) / 255
+    depth = torch.tensor(g['depth'])[:, None]
+    return dict(K=K[None].repeat(12, 1, 1), P=torch.tensor(g['cam2room'], dtype=torch.float32),
+                rgb=F.interpolate(rgb, size=(h, w), mode='area'),
+                gt=F.interpolate(depth, size=(h, w), mode='nearest-exact')[:, 0])
+
+
+def _brute_force_variance(rgb, K, P, nb, planes):
+    """Independent reference: per plane, back-project the reference pixels, project them into
+    each source (``project_points``, not the homography), sample where they land inside, and take
+    the unbiased variance over the reference and the sources that see the point. -> (N, M, h, w)
+    channel-mean variance, NaN where no source sees the (plane, pixel)."""
+    import torch.nn.functional as F
+    N, C, h, w = rgb.shape
+    out = torch.full((N, len(planes), h, w), float('nan'))
+    for m, d in enumerate(planes.tolist()):
+        pts = geometry.depth_to_points(torch.full((N, h, w), d), K, P)
+        for v in range(N):
+            samples, seen = [rgb[v]], [torch.ones(h, w, dtype=torch.bool)]
+            for j in nb[v].tolist():
+                uv, z = geometry.project_points(pts[v].reshape(-1, 3),
+                                                geometry.projection_matrices(K[j], P[j])[None])
+                uv, z = uv[0].reshape(h, w, 2), z[0].reshape(h, w)
+                ok = (z > 0) & (uv[..., 0] >= 0) & (uv[..., 0] <= w - 1) & (uv[..., 1] >= 0) & \
+                    (uv[..., 1] <= h - 1)
+                grid = torch.stack([uv[..., 0] / (w - 1), uv[..., 1] / (h - 1)], -1) * 2 - 1
+                samples.append(F.grid_sample(rgb[j][None], grid[None], align_corners=True)[0])
+                seen.append(ok)
+            x = torch.stack(samples)  # (1 + S, C, h, w)
+            k = torch.stack(seen)[:, None].float()
+            n = k.sum(0)
+            mean = (x * k).sum(0) / n
+            var = (((x - mean) ** 2) * k).sum(0) / (n - 1).clamp(min=1)
+            out[v, m] = torch.where(n[0] > 1, var.mean(0), torch.full_like(var[0], float('nan')))
+    return out
+
+
+def _within_one_plane(plane_idx, gt, planes):
+    gt_plane = (gt[:, None] - planes.view(1, -1, 1, 1)).abs().argmin(1)
+    valid = gt > 0
+    return float(((plane_idx - gt_plane).abs() <= 1)[valid].float().mean())
+
+
+def test_cost_the_regulariser_sees_ranks_planes_by_matching_evidence(room):
+    """(a) The argmin of the cost the regulariser receives is within one plane of GT at least as
+    often as raw matching with unseen planes excluded; seen entries are the unbiased variance,
+    unseen ones never beat a seen plane."""
+    neck = MVSNeck(in_channels=3, match_channels=3, num_planes=12)
+    N = room['rgb'].shape[0]
+    nb = geometry.nearest_views(room['P'], 2)
+    with torch.no_grad():
+        cost, vis = neck.variance_cost(room['rgb'], room['K'], room['P'], torch.arange(N), nb)
+    c = cost.mean(1)  # (N, M, h, w)
+    ref = _brute_force_variance(room['rgb'], room['K'], room['P'], nb, neck.planes)
+    seen = ~torch.isnan(ref)
+    assert torch.equal(seen, vis[:, 0] > 0)
+    assert 0.05 < (~seen).float().mean() < 0.5  # the scene has unseen planes to get wrong
+    torch.testing.assert_close(c[seen], ref[seen], rtol=1e-3, atol=1e-5)
+    # an unseen plane costs, in every channel, as much as the pixel's worst seen plane there
+    s5 = seen[:, None].expand_as(cost)
+    worst = torch.where(s5, cost, torch.zeros_like(cost)).amax(2, keepdim=True).expand_as(cost)
+    torch.testing.assert_close(cost[~s5], worst[~s5], rtol=0, atol=0)
+    cw = torch.where(seen, c, torch.zeros_like(c)).amax(1, keepdim=True).expand_as(c)
+    assert (c[~seen] >= cw[~seen] - 1e-6).all()
+    raw = _within_one_plane(torch.where(seen, ref, torch.full_like(ref, float('inf'))).argmin(1),
+                            room['gt'], neck.planes)
+    ours = _within_one_plane(c.argmin(1), room['gt'], neck.planes)
+    assert raw > 0.4, raw  # the scene is one where matching carries information
+    assert ours >= raw - 0.01, (ours, raw)
+
+
+def test_untrained_neck_with_prior_follows_matching(room):
+    """(c) At initialisation (random reduce layer and regulariser, matching prior on) the most
+    probable plane is within one plane of GT at >= 80 % of the raw cost's rate; without the prior
+    the distribution knows nothing of the cost yet."""
+    N = room['rgb'].shape[0]
+    nb = geometry.nearest_views(room['P'], 2)
+    raw_neck = MVSNeck(in_channels=3, match_channels=3, num_planes=12)
+    with torch.no_grad():
+        cost, _ = raw_neck.variance_cost(room['rgb'], room['K'], room['P'], torch.arange(N), nb)
+    raw = _within_one_plane(cost.mean(1).argmin(1), room['gt'], raw_neck.planes)
+    got = {}
+    for prior in (True, False):
+        fracs = []
+        for seed in range(2):
+            torch.manual_seed(seed)
+            neck = MVSNeck(in_channels=3, match_channels=16, num_planes=12,
+                           matching_prior=prior).eval()
+            with torch.no_grad():
+                out = neck(room['rgb'], room['K'], room['P'])
+            fracs.append(_within_one_plane(out['prob'].argmax(1), room['gt'], neck.planes))
+        got[prior] = min(fracs)
+    assert got[True] >= 0.8 * raw, (got, raw)
+    assert got[False] < 0.8 * raw  # the check can fail: a random regulariser does not pass it
+
+
+def test_matching_prior_weight_is_learned_and_positive(room):
+    neck = MVSNeck(in_channels=3, match_channels=8, num_planes=6, prior_weight=3.0)
+    assert neck.log_prior_weight.exp().item() == pytest.approx(3.0)
+    out = neck(room['rgb'][:4], room['K'][:4], room['P'][:4])
+    out['depth'].mean().backward()
+    assert neck.log_prior_weight.grad is not None and neck.log_prior_weight.grad != 0
+    with pytest.raises(ValueError, match='prior_weight'):
+        MVSNeck(in_channels=3, prior_weight=0.0)
+    with pytest.raises(ValueError, match='num_neighbors'):
+        MVSNeck(in_channels=3, num_neighbors=0)
+
+
+def test_gt_depth_loss_teaches_the_neck_depth(room):
+    """The diagnostic GT-depth supervision (``depth_supervision_weight``) is a loss the neck can
+    learn from: 30 Adam steps on one scene lower the expected depth's error."""
+    torch.manual_seed(0)
+    neck = MVSNeck(in_channels=3, match_channels=8, num_planes=12, reg_channels=(8, 8))
+    opt = torch.optim.Adam(neck.parameters(), lr=1e-2)
+    gt = room['gt']
+    valid = gt > 0
+
+    def step():
+        out = neck(room['rgb'], room['K'], room['P'])
+        return neck.gt_depth_loss(out, gt), float((out['depth'] - gt)[valid].square().mean()
+                                                   .sqrt())
+    first, rmse0 = step()
+    for _ in range(30):
+        loss, _ = step()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    last, rmse1 = step()
+    assert float(last) < 0.8 * float(first)
+    assert rmse1 < 0.9 * rmse0, (rmse0, rmse1)

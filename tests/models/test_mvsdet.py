@@ -136,6 +136,9 @@ def test_depth_metric_closed_form():
     r = m.compute_metrics(m.results)
     assert r['depth_rmse'] == pytest.approx(((0.25 + 0 + 1) / 3) ** 0.5)
     assert r['depth_absrel'] == pytest.approx((0.5 + 0 + 0.25) / 3)
+    # the best constant on the valid pixels {1, 2, 4} is their mean 7/3
+    best = (sum((v - 7 / 3) ** 2 for v in (1, 2, 4)) / 3) ** 0.5
+    assert r['depth_rmse_best_constant'] == pytest.approx(best)
 
 
 def test_render_head_none_is_the_same_detector(tiny_split):
@@ -221,7 +224,10 @@ def test_chunking_and_checkpointing_change_nothing(tiny_split):
     with torch.no_grad():
         a = ref.eval()(tb['inputs'], copy.deepcopy(tb['data_samples']), mode='predict')[0]
         b = small.eval()(tb['inputs'], copy.deepcopy(tb['data_samples']), mode='predict')[0]
-    torch.testing.assert_close(b.pred_depth, a.pred_depth, rtol=1e-5, atol=1e-5)
+    # 1e-4, not 1e-5: the matching prior's cost is scale-free (normalised by its view mean), so
+    # the batch-size-dependent rounding of the convolutions is amplified by the untrained
+    # features' mean / spread (~200 here); measured 3e-5 m on 2 of 14400 pixels
+    torch.testing.assert_close(b.pred_depth, a.pred_depth, rtol=1e-4, atol=1e-4)
     pa, pb = a.pred_instances_3d, b.pred_instances_3d
     assert len(pa.scores_3d) == len(pb.scores_3d) > 0
     torch.testing.assert_close(pb.scores_3d, pa.scores_3d, rtol=1e-4, atol=1e-5)

@@ -19,7 +19,7 @@ an identity ``axis_align_matrix``; their boxes carry that yaw.
 import math
 import os.path as osp
 from dataclasses import dataclass, field
-from typing import Dict, List, Tuple
+from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 import torch
@@ -643,8 +643,12 @@ def scene_rng(seed: int, index: int) -> np.random.Generator:
 
 
 def generate_scene(seed: int, index: int, n_views: int, boxes: str = 'aligned',
-                   image_size=(240, 320)):
+                   image_size=(240, 320), frames: Optional[Sequence[int]] = None):
     """Build and render one scene in memory.
+
+    ``frames`` renders only those frames of the ``n_views``-frame trajectory (each exactly as the
+    full scene has it; boxes are then kept by their visibility in these frames): tests use it
+    to make a few views of a scene cheaply.
 
     Returns:
         dict with ``scene`` (Scene), ``K`` (3, 3), ``cam2room`` (V, 4, 4), ``rgb`` (V, H, W, 3)
@@ -663,15 +667,17 @@ def generate_scene(seed: int, index: int, n_views: int, boxes: str = 'aligned',
     ph = rng.uniform(0, 2 * math.pi)
     exposure = 1 + 0.08 * np.sin(np.linspace(0, rng.uniform(2, 5), n_views) + ph)
     rgb, depth, inst = [], [], []
-    for v in range(n_views):
-        c, d, i = render_view(scene, K, cam2room[v], H, W, float(exposure[v]))
+    frames = range(n_views) if frames is None else [int(v) for v in frames]
+    cam2room = cam2room[list(frames)]
+    for v, pose in zip(frames, cam2room):
+        c, d, i = render_view(scene, K, pose, H, W, float(exposure[v]))
         rgb.append(c)
         depth.append(d)
         inst.append(i)
     inst = np.stack(inst)
     n_obj = len(scene.objects)
     counts = np.stack([np.bincount(i[i >= 0], minlength=n_obj) for i in inst]) if n_obj else \
-        np.zeros((n_views, 0), int)
+        np.zeros((len(inst), 0), int)
     keep = [k for k in range(n_obj) if counts[:, k].max() >= MIN_VISIBLE_PIXELS]
     # frames: aligned keeps the room frame as the annotation frame; oriented yaws the room
     if boxes == 'aligned':

@@ -12,7 +12,9 @@ class DepthMetric(BaseMetric):
     Reads ``pred_depth`` / ``gt_depth`` (N, h, w) from each data sample (the detector puts GT
     depth at the feature map's pixel centres). Pixels count where GT > 0 and finite. Reports
     ``depth_rmse`` (metres, over all valid pixels of all scenes: sqrt of the pooled mean squared
-    error), ``depth_absrel`` (pooled mean |pred - gt| / gt) and, when samples carry
+    error), ``depth_absrel`` (pooled mean |pred - gt| / gt), ``depth_rmse_best_constant`` (the
+    RMSE of the best single constant depth on the same pixels, i.e. the GT's pooled standard
+    deviation: a depth that learned nothing scores no better) and, when samples carry
     ``render_psnr``, its mean.
     """
 
@@ -25,8 +27,9 @@ class DepthMetric(BaseMetric):
                 p, g = s['pred_depth'].float().cpu(), s['gt_depth'].float().cpu()
                 ok = torch.isfinite(g) & (g > 0)
                 err = (p - g)[ok]
+                gv = g[ok].double()
                 r.update(sq=float((err ** 2).sum()), rel=float((err.abs() / g[ok]).sum()),
-                         n=int(ok.sum()))
+                         n=int(ok.sum()), g1=float(gv.sum()), g2=float((gv * gv).sum()))
             if 'render_psnr' in s:
                 r['psnr'] = float(s['render_psnr'])
             self.results.append(r)
@@ -37,6 +40,9 @@ class DepthMetric(BaseMetric):
         if n:
             out['depth_rmse'] = (sum(r['sq'] for r in results if 'n' in r) / n) ** 0.5
             out['depth_absrel'] = sum(r['rel'] for r in results if 'n' in r) / n
+            g1 = sum(r['g1'] for r in results if 'n' in r) / n
+            g2 = sum(r['g2'] for r in results if 'n' in r) / n
+            out['depth_rmse_best_constant'] = max(g2 - g1 * g1, 0.0) ** 0.5
         psnr = [r['psnr'] for r in results if 'psnr' in r]
         if psnr:
             out['render_psnr'] = sum(psnr) / len(psnr)

@@ -23,24 +23,31 @@ def _conv3d(cin, cout, stride=1):
 
 class CostRegularizer(nn.Module):
     """Shallow 2-level 3D U-Net over (planes, h, w). (V, C, M, h, w) -> (V, 2, M, h, w):
-    per-plane logit and raw offset."""
+    per-plane logit and raw offset.
 
-    def __init__(self, in_channels, channels=(8, 16)):
+    The decoder upsamples trilinearly to the skip's shape and then convolves: a stride-2, kernel-2
+    transposed convolution gives every output voxel one of 8 kernel taps by its parity, which
+    printed a checkerboard on the predicted depth. ``zero_init_logits`` starts the logit output at
+    exactly 0, so that at initialisation the distribution is the matching prior alone.
+    """
+
+    def __init__(self, in_channels, channels=(8, 16), zero_init_logits=False):
         super().__init__()
         c0, c1 = channels
         self.enc0 = _conv3d(in_channels, c0)
         self.enc1 = nn.Sequential(_conv3d(c0, c1, 2), _conv3d(c1, c1))
-        self.up = nn.Sequential(nn.ConvTranspose3d(c1, c0, 2, 2, bias=False), _gn(c0),
-                                nn.ReLU(inplace=True))
+        self.up = _conv3d(c1, c0)
         self.head = nn.Conv3d(c0, 2, 3, 1, 1)
+        if zero_init_logits:
+            with torch.no_grad():
+                self.head.weight[0].zero_()
+                self.head.bias[0].zero_()
 
     def forward(self, x):
+        """x (V, C, M, h, w) -> (V, 2, M, h, w)."""
         s = self.enc0(x)
-        y = self.up(self.enc1(s))
-        # odd sizes: the transposed conv lands one short; pad to the skip's shape
-        pad = [0, s.shape[-1] - y.shape[-1], 0, s.shape[-2] - y.shape[-2], 0,
-               s.shape[-3] - y.shape[-3]]
-        return self.head(s + F.pad(y, pad))
+        y = F.interpolate(self.enc1(s), size=s.shape[-3:], mode='trilinear', align_corners=False)
+        return self.head(s + self.up(y))
 
 
 @MODELS.register_module()
@@ -49,32 +56,46 @@ class MVSNeck(BaseModule):
 
     For every reference view: its ``num_neighbors`` nearest views by camera-centre distance are
     warped onto ``num_planes`` fronto-parallel planes uniform on ``depth_range`` with the planar
-    homographies (``geometry.plane_sweep_grid``); the variance over the reference and the
-    warped sources that see each (plane, pixel) (running sums: no stack of warped volumes), with
-    that visibility as one more channel, goes through a shallow 3D U-Net giving per-plane logits
-    and offsets. ``prob`` = softmax over planes; ``plane_depth`` = d_m + offset_m with
+    homographies (``geometry.plane_sweep_grid``). The cost is the unbiased variance over the
+    reference and the warped sources that see each (plane, pixel) (running sums: no stack of
+    warped volumes); a (plane, pixel) that no source sees has no matching evidence and gets the
+    pixel's worst cost (see :meth:`variance_cost`). With the visibility as one more channel it goes
+    through a shallow 3D U-Net giving per-plane logits and offsets. With ``matching_prior`` the
+    logits are ``cnn(cost) - alpha * c`` where c is the channel-mean cost normalised by its mean
+    over the view, and alpha > 0 is learned (starts at ``prior_weight``); the CNN's logit output
+    starts at zero, so at initialisation the distribution already prefers the planes that match
+    (a deviation from the paper, which trains the CNN from a random sign: see the README).
+    ``prob`` = softmax over planes; ``plane_depth`` = d_m + offset_m with
     offset_m = (sigmoid - 0.5) * plane spacing (so each plane moves within its own bin); the
     expected depth is sum_m prob_m * plane_depth_m; proposals are the ``topk`` most probable planes.
 
-    N = 1 (no neighbour): the cost is the zero variance of the reference alone, so the
-    distribution is whatever the regulariser makes of an uninformative volume (near-uniform at
-    init); detection then leans on the soft weights rather than on matching.
+    N = 1 (no neighbour): no plane is seen, the cost is 0 everywhere and the distribution is
+    whatever the regulariser makes of an uninformative volume (uniform at init with the prior);
+    detection then leans on the soft weights rather than on matching.
 
     Args:
         in_channels: channels of the stride-4 input features.
         match_channels: features are reduced to this many channels before matching.
+        matching_prior: subtract the learned multiple of the normalised cost from the logits.
+        prior_weight: alpha at initialisation (> 0).
         view_chunk: reference views per cost-volume chunk (memory knob, results do not depend on it).
         with_cp: activation checkpointing of the regulariser (training memory).
     """
 
     def __init__(self, in_channels: int = 256, match_channels: int = 32, num_planes: int = 12,
                  depth_range=(0.2, 5.0), num_neighbors: int = 2, topk: int = 3,
-                 reg_channels=(8, 16), view_chunk: int = 8, with_cp: bool = False,
-                 init_cfg=None):
+                 reg_channels=(8, 16), matching_prior: bool = True, prior_weight: float = 3.0,
+                 view_chunk: int = 8, with_cp: bool = False, init_cfg=None):
         super().__init__(init_cfg)
         if num_planes < 2 or not 0 < depth_range[0] < depth_range[1]:
-            raise ValueError(f'need num_planes >= 2 and 0 < d_min < d_max, got {num_planes}, '
-                             f'{depth_range}')
+            raise ValueError(f'MVSNeck: need num_planes >= 2 and 0 < d_min < d_max, got '
+                             f'num_planes={num_planes}, depth_range={depth_range}')
+        if matching_prior and not prior_weight > 0:
+            raise ValueError(f'MVSNeck: prior_weight must be > 0, got {prior_weight}')
+        for name, v in (('num_neighbors', num_neighbors), ('topk', topk),
+                        ('view_chunk', view_chunk), ('match_channels', match_channels)):
+            if not isinstance(v, int) or v < 1:
+                raise ValueError(f'MVSNeck: {name} must be a positive integer, got {v!r}')
         self.num_planes, self.depth_range = num_planes, tuple(depth_range)
         self.num_neighbors, self.topk = num_neighbors, min(topk, num_planes)
         self.view_chunk, self.with_cp = view_chunk, with_cp
@@ -82,7 +103,11 @@ class MVSNeck(BaseModule):
                                     nn.BatchNorm2d(match_channels), nn.ReLU(inplace=True),
                                     nn.Conv2d(match_channels, match_channels, 1))
         # + 1 input channel: the visibility of each (plane, pixel) in the sources
-        self.regularizer = CostRegularizer(match_channels + 1, reg_channels)
+        self.regularizer = CostRegularizer(match_channels + 1, reg_channels,
+                                           zero_init_logits=matching_prior)
+        self.matching_prior = matching_prior
+        if matching_prior:  # alpha = exp(log_alpha) stays positive
+            self.log_prior_weight = nn.Parameter(torch.tensor(float(prior_weight)).log())
         self.register_buffer('planes', torch.linspace(*self.depth_range, num_planes),
                              persistent=False)
 
@@ -95,11 +120,17 @@ class MVSNeck(BaseModule):
         """Variance cost of reference views ``ref`` (V,) against their ``neighbors`` (V, S).
 
         Only source samples that land inside the source image (and in front of it) count: a
-        plane whose warp leaves a source image is not penalised by zero padding there.
+        plane whose warp leaves a source image is not penalised by zero padding there. The
+        variance is the unbiased one over the n samples that exist (sum of squared deviations
+        / (n - 1)), so a plane one source sees is not favoured over one both see (the biased
+        variance of 2 samples is 25 % below that of 3 at the same noise). A (plane, pixel) that no
+        source sees has only the reference sample, no evidence at all: it gets that pixel's worst
+        cost (per channel, over the planes some source sees), so it never reads as a match; a
+        pixel no source sees at any plane keeps 0 everywhere (uninformative: all planes equal).
 
         f (N, C, h, w) matching features, K (N, 3, 3) at feature resolution, cam2world (N, 4, 4)
         -> cost (V, C, M, h, w) and visibility (V, 1, M, h, w): the fraction of the S sources
-        that see each (plane, pixel) (0 where none does, and the cost is then 0).
+        that see each (plane, pixel).
         """
         V, S = neighbors.shape
         C, h, w = f.shape[1:]
@@ -107,8 +138,13 @@ class MVSNeck(BaseModule):
         # without autograd (test) the sums accumulate in place: two (V, C, M, h, w) buffers
         # instead of a fresh tensor per operation
         inplace = not torch.is_grad_enabled()
-        x = f[ref].unsqueeze(2).expand(V, C, M, h, w)
-        total, total_sq = (x.clone(), x * x) if inplace else (x, x * x)
+        # the sums run over deviations from the reference sample (the variance is
+        # shift-invariant; the reference's own deviation is 0): sum x^2 - (sum x)^2 / n on raw
+        # features cancels catastrophically where their mean dwarfs their spread (ReLU features
+        # of an untrained net: mean 0.26, spread 1e-3, relative error ~1e-2 in float32)
+        x = f[ref].unsqueeze(2)  # (V, C, 1, h, w)
+        total = f.new_zeros(V, C, M, h, w)
+        total_sq = f.new_zeros(V, C, M, h, w)
         count = torch.ones(V, 1, M, h, w, dtype=f.dtype, device=f.device)
         if S:
             ref2src = geometry.invert_rigid(cam2world[neighbors]) @ cam2world[ref][:, None]
@@ -120,23 +156,56 @@ class MVSNeck(BaseModule):
                                        mode='bilinear', padding_mode='zeros',
                                        align_corners=True).view(V, C, M, h, w)
                 m = inside[:, s].unsqueeze(1).to(f.dtype)
-                if inplace:  # m is 0 / 1, so (warped m)^2 = warped^2 m
-                    warped.mul_(m)
+                if inplace:  # m is 0 / 1, so (dev m)^2 = dev^2 m
+                    warped.sub_(x).mul_(m)
                     total.add_(warped)
                     total_sq.addcmul_(warped, warped)
                     count.add_(m)
                 else:
-                    total = total + warped * m
-                    total_sq = total_sq + warped * warped * m
+                    dev = (warped - x) * m
+                    total = total + dev
+                    total_sq = total_sq + dev * dev
                     count = count + m
                 del warped
+        unseen = (count < 1.5).to(f.dtype)  # only the reference sample
+        dof = (count - 1).clamp(min=1)
         if inplace:
-            mean = total.div_(count)
-            var = total_sq.div_(count).sub_(mean * mean).clamp_(min=0)
+            var = total_sq.sub_(total.mul_(total).div_(count)).clamp_(min=0).div_(dof)
+            # unseen entries are exactly 0 here (no deviation was added), so the max over planes
+            # is the max over the seen ones (0 when none is seen)
+            var.addcmul_(unseen, var.amax(2, keepdim=True))
         else:
-            mean = total / count
-            var = (total_sq / count - mean * mean).clamp(min=0)
+            var = (total_sq - total * total / count).clamp(min=0) / dof
+            var = var + unseen * var.amax(2, keepdim=True)
         return var, (count - 1) / max(S, 1)
+
+    def prior(self, cost: torch.Tensor, f_ref: torch.Tensor) -> torch.Tensor:
+        """The matching prior's logits. cost (V, C, M, h, w), f_ref (V, C, h, w) the reference
+        views' matching features -> (V, M, h, w) = -alpha * c, c the channel-mean cost over its
+        mean over the view's planes and pixels: scale-free (learned features change their
+        magnitude), and a textureless pixel, whose costs all sit near 0, stays near uniform
+        instead of having its noise blown up. The view mean is floored at ``0.05`` x the
+        reference's own feature variance over its pixels: a view whose neighbours show the same
+        image (a repeated frame, a still camera) has a cost of pure rounding noise (~1e-8), which
+        the plain ratio would turn into O(1) logits with gradients ~1e8 times too large."""
+        c = cost.mean(1)
+        floor = 0.05 * f_ref.var((2, 3)).mean(1).view(-1, 1, 1, 1)
+        c = c / torch.maximum(c.mean((1, 2, 3), keepdim=True), floor).clamp(min=1e-12)
+        return -self.log_prior_weight.exp() * c
+
+    def gt_depth_loss(self, out: Dict[str, torch.Tensor], gt: torch.Tensor) -> torch.Tensor:
+        """Supervision by GT depth, for diagnostics only (MVSDet itself never sees GT depth):
+        cross-entropy of the plane nearest the GT + L1 of the expected depth, over the pixels
+        whose GT lies within half a plane spacing of the planes' range.
+
+        out: :meth:`forward`'s dict for N views; gt (N, h, w) metres (0 = unknown) -> scalar.
+        """
+        half = self.spacing / 2
+        ok = (gt >= self.depth_range[0] - half) & (gt <= self.depth_range[1] + half)
+        target = (gt[:, None] - self.planes.view(1, -1, 1, 1).to(gt.dtype)).abs().argmin(1)
+        nll = -out['prob'].clamp(min=1e-8).log().gather(1, target[:, None])[:, 0]
+        l1 = (out['depth'] - gt).abs()
+        return ((nll + l1) * ok).sum() / ok.sum().clamp(min=1)
 
     def forward(self, feats: torch.Tensor, K: torch.Tensor,
                 cam2world: torch.Tensor) -> Dict[str, torch.Tensor]:
@@ -158,18 +227,23 @@ class MVSNeck(BaseModule):
             f = torch.cat([self.reduce(feats[v0:v0 + self.view_chunk])
                            for v0 in range(0, N, self.view_chunk)])
         nb = geometry.nearest_views(cam2world, self.num_neighbors).to(feats.device)
-        out = []
+        logits, offsets = [], []
         for r0 in range(0, N, self.view_chunk):
             ref = torch.arange(r0, min(N, r0 + self.view_chunk), device=feats.device)
             cost, vis = self.variance_cost(f, K, cam2world, ref, nb[ref])
-            cost = torch.cat([cost, vis], 1)
+            x = torch.cat([cost, vis], 1)
             if self.with_cp and self.training:
-                out.append(checkpoint(self.regularizer, cost, use_reentrant=False))
+                reg = checkpoint(self.regularizer, x, use_reentrant=False)
             else:
-                out.append(self.regularizer(cost))
-        reg = torch.cat(out)  # (N, 2, M, h, w)
-        prob = reg[:, 0].softmax(1)
-        offset = (torch.sigmoid(reg[:, 1]) - 0.5) * self.spacing
+                reg = self.regularizer(x)
+            del x
+            logit = reg[:, 0]
+            if self.matching_prior:
+                logit = logit + self.prior(cost, f[ref])
+            logits.append(logit)
+            offsets.append(reg[:, 1])
+        prob = torch.cat(logits).softmax(1)  # (N, M, h, w)
+        offset = (torch.sigmoid(torch.cat(offsets)) - 0.5) * self.spacing
         plane_depth = self.planes.view(1, -1, 1, 1).to(offset.dtype) + offset
         depth = (prob * plane_depth).sum(1)
         score, idx = prob.topk(self.topk, dim=1)

@@ -30,13 +30,18 @@ class MVSDet(Base3DDetector):
             scratch (with a warning) instead of raising.
         proposals_from_gt_depth: ablation upper bound: the back-projector gets the GT depth (at
             the feature map's pixel centres, one proposal of score 1) instead of MVSNeck's.
+        depth_supervision_weight: diagnostic only, never a default (MVSDet learns its depth
+            without GT): > 0 adds ``loss_depth`` = weight * (cross-entropy of the GT's nearest
+            plane + L1 of the expected depth), on pixels whose GT lies in the planes' range, which
+            bounds what the neck can learn at a resolution and budget (the official code's
+            ``depth_supervise`` switch).
     """
 
     def __init__(self, backbone, neck, backprojector, neck_3d, bbox_head, n_voxels, voxel_size,
                  depth_neck=None, render_head=None, render_loss_weight: float = 1.0,
                  feature_stride: int = 4, backbone_view_chunk: int = 20,
                  allow_scratch_backbone: bool = False, proposals_from_gt_depth: bool = False,
-                 data_preprocessor=None, train_cfg=None,
+                 depth_supervision_weight: float = 0.0, data_preprocessor=None, train_cfg=None,
                  test_cfg=None, init_cfg=None):
         super().__init__(data_preprocessor=data_preprocessor, init_cfg=init_cfg)
         self.backbone = MODELS.build(backbone)
@@ -58,6 +63,12 @@ class MVSDet(Base3DDetector):
         self.backbone_view_chunk = backbone_view_chunk
         self.allow_scratch_backbone = allow_scratch_backbone
         self.proposals_from_gt_depth = proposals_from_gt_depth
+        if not depth_supervision_weight >= 0:
+            raise ValueError('MVSDet: depth_supervision_weight must be >= 0, got '
+                             f'{depth_supervision_weight!r}')
+        if depth_supervision_weight and self.depth_neck is None:
+            raise ValueError('MVSDet: depth_supervision_weight > 0 needs a depth_neck')
+        self.depth_supervision_weight = depth_supervision_weight
 
     def init_weights(self):
         try:
@@ -133,6 +144,9 @@ class MVSDet(Base3DDetector):
         x, valids, origins, scenes = self.extract_feat(batch_inputs_dict, batch_data_samples)
         losses = self.bbox_head.loss(x, valids, origins,
                                      [s.gt_instances_3d for s in batch_data_samples])
+        if self.depth_supervision_weight:
+            losses['loss_depth'] = self.depth_supervision_weight * self.depth_loss(
+                scenes, batch_inputs_dict)
         if self.render_head is not None:
             pre = self.data_preprocessor
             for b, sc in enumerate(scenes):  # the source images in [0, 1] for the colours
@@ -145,6 +159,20 @@ class MVSDet(Base3DDetector):
                 names = [s.metainfo.get('scene_id') for s in batch_data_samples]
                 raise FloatingPointError(f'MVSDet: {k} is not finite on scenes {names}')
         return losses
+
+    def depth_loss(self, scenes: List[dict], batch_inputs_dict: dict) -> torch.Tensor:
+        """GT-depth supervision of MVSNeck (diagnostic; see :meth:`MVSNeck.gt_depth_loss`), GT at
+        the feature map's pixel centres, averaged over scenes."""
+        if 'depths' not in batch_inputs_dict:
+            raise KeyError('depth_supervision_weight needs depth maps: LoadMultiViewImages('
+                           'load_depth=True) in the training pipeline')
+        total = 0
+        for b, sc in enumerate(scenes):
+            out = sc['depth_out']
+            gt = F.interpolate(batch_inputs_dict['depths'][b][:, None],
+                               size=out['depth'].shape[-2:], mode='nearest-exact')[:, 0]
+            total = total + self.depth_neck.gt_depth_loss(out, gt)
+        return total / len(scenes)
 
     def predict(self, batch_inputs_dict: dict, batch_data_samples: List, **kwargs):
         x, valids, origins, scenes = self.extract_feat(batch_inputs_dict, batch_data_samples)

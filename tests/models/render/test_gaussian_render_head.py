@@ -89,8 +89,19 @@ def test_head_starts_from_pixel_colours_and_reports_psnr(scene):
                        scene['rgb'][src].permute(0, 3, 1, 2), scene['K'][None].repeat(S, 1, 1),
                        scene['P'][src])
     assert g['sh'].shape == (S * h * w, 9, 3)
-    torch.testing.assert_close(g['opacities'], torch.full((S * h * w,), 0.98))
-    img = head.render(g, scene['P'][TARGET], scene['K'], 60, 80)
+    # learned opacity (the default) starts at init_opacity; 'max_prob' is the paper's max_m B
+    torch.testing.assert_close(g['opacities'], torch.full((S * h * w,), head.init_opacity),
+                               atol=1e-2, rtol=0)
+    fp = g['scales'] / head.init_scale  # the footprint: depth / focal length
+    torch.testing.assert_close(fp[:, 0], (scene['depth'][src] / scene['K'][0, 0]).reshape(-1),
+                               rtol=1e-2, atol=0)
+    paper = GaussianRenderHead(in_channels=8, sh_degree=2, num_sources=3, opacity='max_prob')
+    paper.init_weights()
+    gp = paper.gaussians(torch.randn(S, 8, h, w), scene['depth'][src], prob,
+                         scene['rgb'][src].permute(0, 3, 1, 2), scene['K'][None].repeat(S, 1, 1),
+                         scene['P'][src])
+    torch.testing.assert_close(gp['opacities'], torch.full((S * h * w,), 0.98))
+    img, _ = head.render(g, scene['P'][TARGET], scene['K'], 60, 80)
     assert _psnr(img, scene['rgb'][TARGET]) > 19.0  # ~ the GT-colour render at init
     scenes = [dict(feats=torch.randn(S, 8, h, w), K=scene['K'][None].repeat(S, 1, 1),
                    rgb=scene['rgb'][src].permute(0, 3, 1, 2),
@@ -102,3 +113,97 @@ def test_head_starts_from_pixel_colours_and_reports_psnr(scene):
     assert out['loss_render'] > 0 and out['render_psnr'] > 15
     with pytest.raises(KeyError, match='num_target_views'):
         head.loss(scenes, dict(cam2world=inputs['cam2world']))
+
+
+# -- learnability: the render loss alone moves a depth distribution toward the truth -------------
+
+
+def _target_seen(gt, K, P, Kt, Pt, gt_t):
+    """Source pixels whose GT surface point some target sees (inside it, not occluded: the
+    target's own GT depth agrees within 5 %): the only pixels a render loss can inform.
+    gt (S, h, w), K (S, 3, 3), P (S, 4, 4); Kt (3, 3), Pt (T, 4, 4), gt_t (T, Ht, Wt)."""
+    S, h, w = gt.shape
+    Ht, Wt = gt_t.shape[-2:]
+    pts = geometry.depth_to_points(gt, K, P).reshape(-1, 3)
+    seen = torch.zeros(pts.shape[0], dtype=torch.bool)
+    for t in range(Pt.shape[0]):
+        uv, z = geometry.project_points(pts, geometry.projection_matrices(Kt, Pt[t])[None])
+        col, row = uv[0, :, 0].round().long(), uv[0, :, 1].round().long()
+        inside = (z[0] > 0) & (col >= 0) & (col < Wt) & (row >= 0) & (row < Ht)
+        there = gt_t[t][row.clamp(0, Ht - 1), col.clamp(0, Wt - 1)]
+        seen |= inside & ((there - z[0]).abs() < 0.05 * z[0])
+    return seen.reshape(S, h, w)
+
+
+def test_render_loss_alone_moves_a_uniform_depth_toward_gt():
+    """(b) Free per-pixel logits over MVSNeck's planes, from a uniform start, optimised by the
+    render loss alone through GaussianRenderHead and the rasterizer: the expected depth's RMSE
+    (pixels some target sees, GT within the planes) falls by >= 30 % within 50 steps."""
+    import torch.nn.functional as F
+
+    from mvsdet.models.mvs_neck import MVSNeck
+    frames = [8, 9, 10, 11, 12]  # sources 8, 10, 12; held-out targets 9, 11
+    g = generate_scene(seed=5, index=3, n_views=24, image_size=(120, 160), frames=frames)
+    K0 = torch.tensor(g['K'], dtype=torch.float32)
+    P = torch.tensor(g['cam2room'], dtype=torch.float32)
+    rgb = torch.tensor(g['rgb']).float().permute(0, 3, 1, 2) / 255
+    depth = torch.tensor(g['depth'])[:, None]
+    src, tgt = [0, 2, 4], [1, 3]
+    K = geometry.scale_intrinsics(K0, 40 / 160, 30 / 120)[None].repeat(3, 1, 1)
+    Kt = geometry.scale_intrinsics(K0, 80 / 160, 60 / 120)
+    gt = F.interpolate(depth[src], size=(30, 40), mode='nearest-exact')[:, 0]
+    gt_t = F.interpolate(depth[tgt], size=(60, 80), mode='nearest-exact')[:, 0]
+    planes = MVSNeck(in_channels=8).planes
+    sel = _target_seen(gt, K, P[src], Kt, P[tgt], gt_t) & (gt > 0) & (gt <= planes[-1])
+    assert sel.float().mean() > 0.5
+    torch.manual_seed(0)
+    head = GaussianRenderHead(in_channels=8, sh_degree=2, num_sources=3, hidden=32)
+    head.init_weights()
+    feats = torch.randn(3, 8, 30, 40)
+    logits = torch.zeros(3, len(planes), 30, 40, requires_grad=True)
+    inputs = dict(cam2world=P[src][None],
+                  target_imgs=F.interpolate(rgb[tgt], size=(60, 80), mode='area')[None],
+                  target_cam2img=Kt[None, None].expand(1, 2, 3, 3), target_cam2world=P[tgt][None])
+    opt = torch.optim.Adam([logits], lr=0.1)
+
+    def expected_depth():
+        prob = logits.softmax(1)
+        return (prob * planes.view(1, -1, 1, 1)).sum(1), prob
+
+    def rmse():
+        return float((expected_depth()[0] - gt)[sel].square().mean().sqrt())
+    before = rmse()
+    for _ in range(50):
+        d, prob = expected_depth()
+        out = head.loss([dict(feats=feats, K=K, rgb=rgb[src],
+                              depth_out=dict(depth=d, prob=prob))], inputs)
+        opt.zero_grad()
+        sum(v for k, v in out.items() if k.startswith('loss')).backward()
+        opt.step()
+    after = rmse()
+    print(f'render-only depth RMSE {before:.3f} -> {after:.3f} m ({after / before:.3f})')
+    assert after <= 0.7 * before, (before, after)
+
+
+@pytest.mark.parametrize('kw, match', [
+    (dict(opacity='max'), 'opacity'), (dict(photometric='ssim'), 'photometric'),
+    (dict(scale_range=(0.5, 0.2)), 'scale_range'), (dict(init_scale=2.0), 'init_scale'),
+    (dict(init_opacity=1.0), 'init_opacity'), (dict(loss_scales=(1, 0)), 'loss_scales'),
+    (dict(ssim_weight=1.5), 'ssim_weight'), (dict(num_sources=0), 'num_sources')])
+def test_bad_options_are_named(kw, match):
+    with pytest.raises(ValueError, match=match):
+        GaussianRenderHead(in_channels=8, **kw)
+
+
+def test_edge_aware_smoothness_closed_form():
+    from mvsdet.models.render import edge_aware_smoothness
+    flat = torch.full((1, 4, 6), 2.0)
+    img = torch.zeros(1, 3, 4, 6)
+    assert float(edge_aware_smoothness(flat, img)) == 0.0
+    step = flat.clone()
+    step[..., 3:] = 4.0  # inverse depth 0.5 -> 0.25, mean 0.375: one jump of 2/3 per row
+    want = (2 / 3) * 4 / (4 * 5)  # mean over the (4, 5) horizontal differences
+    assert float(edge_aware_smoothness(step, img)) == pytest.approx(want, rel=1e-5)
+    edge = img.clone()
+    edge[..., 3:] = 1.0  # the colour jumps where the depth does: exp(-1 / 0.05) ~ 0
+    assert float(edge_aware_smoothness(step, edge)) < 1e-6

@@ -9,8 +9,30 @@ from mmengine.model import BaseModule
 from torch import nn
 
 from ... import geometry
+from ..losses.photometric import photometric_loss
 from .rasterizer import rasterize_gaussians
 from .spherical_harmonics import SH_C0, num_sh_coeffs, sh_to_rgb
+
+OPACITY_MODES = ('max_prob', 'max_prob_detached', 'learned')
+
+
+def edge_aware_smoothness(depth: torch.Tensor, rgb: torch.Tensor,
+                          edge_scale: float = 0.05) -> torch.Tensor:
+    """Edge-aware first-order smoothness of inverse depth (monodepth / unsupervised MVS style).
+
+    The inverse depth is divided by its mean per view (so the term does not shrink by pushing
+    everything far), and its horizontal and vertical differences are weighted by
+    exp(-|image difference| / ``edge_scale``): depth may jump where the colour does.
+
+    depth (N, h, w) metres (> 0), rgb (N, 3, h, w) in [0, 1] -> scalar.
+    """
+    disp = 1 / depth.clamp(min=1e-3)
+    disp = disp / disp.mean((1, 2), keepdim=True)
+    dx = (disp[:, :, 1:] - disp[:, :, :-1]).abs()
+    dy = (disp[:, 1:] - disp[:, :-1]).abs()
+    ix = (rgb[..., 1:] - rgb[..., :-1]).abs().mean(1)
+    iy = (rgb[..., 1:, :] - rgb[..., :-1, :]).abs().mean(1)
+    return (dx * torch.exp(-ix / edge_scale)).mean() + (dy * torch.exp(-iy / edge_scale)).mean()
 
 
 def pixel_gaussians(depth: torch.Tensor, K: torch.Tensor, cam2world: torch.Tensor,
@@ -36,10 +58,38 @@ class GaussianRenderHead(BaseModule):
     """Renders each target view from the Gaussians of its ``num_sources`` nearest source views.
 
     Per source pixel (feature resolution): centre at the expected depth (back-projected along the
-    pixel's ray), opacity = max_m B, and an MLP on feature || depth || RGB gives scale (relative to
-    the pixel's footprint), rotation quaternion and spherical-harmonic colour (the DC term starts
-    from the pixel's colour). Targets are composited by :func:`rasterize_gaussians` (torch or
-    gsplat backend) and compared with an L2 loss; PSNR is logged.
+    pixel's ray), an opacity, and an MLP on feature || depth || RGB gives scale, rotation
+    quaternion and spherical-harmonic colour (the DC term starts from the pixel's colour). Targets
+    are composited by :func:`rasterize_gaussians` (torch or gsplat backend); PSNR is logged.
+
+    What makes the loss prefer the true depth (measured, see the README):
+
+    * scales are ``footprint * (lo + (hi - lo) sigmoid(mlp))``, in source-pixel footprints
+      (``scale_range``), starting at ``init_scale``. The official code starts near 1.55 px
+      (0.5-15 times a 0.1 multiplier over both axes); with opaque, depth-sorted splats that wide a
+      foreground splat paints ~2 px over its neighbours and noisy or constant depths render the
+      target better than the GT depth does. At <= 0.5 px the GT depth is the loss's minimum
+      against scaled, noisy and constant depths on the scenes measured, so we start at 0.5 and
+      cap at 1.0;
+    * ``opacity``: 'max_prob' is the paper's max_m B. At initialisation B is near uniform, so the
+      Gaussians are ~1/M transparent, and the loss's cheapest way down is to sharpen B wherever it
+      happens to peak (the gradient through the opacity was 5.7x that through the depth).
+      'max_prob_detached' keeps the paper's value without that gradient; 'learned' (the default)
+      lets the MLP predict it (sigmoid, starting at ``init_opacity``), so the distribution gets
+      the render loss's gradient only through the depth it places the Gaussians at;
+    * ``normalize_alpha``: the colour is divided by the accumulated opacity, and only target
+      pixels that the sources cover (accumulated opacity >= ``min_coverage``) count: pixels no
+      source sees (and the black background) carry no information about the depth;
+    * ``photometric='l1_ssim'``: (1 - w) L1 + w (1 - SSIM) / 2 (self-supervised depth's loss;
+      w = ``ssim_weight``), averaged over the ``loss_scales`` (the render and the target
+      average-pooled by each factor), which widens the basin a misplaced splat is pulled from;
+      'l2' is the paper's;
+    * ``smoothness_weight``: an edge-aware smoothness of each source view's expected depth
+      (:func:`edge_aware_smoothness`, as self-supervised depth and MVS use), returned as
+      ``loss_render_smooth``. The photometric loss alone leaves every pixel free to slide
+      along its ray to wherever its colour happens to match a target: started at GT it renders
+      below the GT's own loss while the depth error doubles. Coupling a pixel to its
+      neighbours where the image has no edge removes most of those solutions.
 
     Args:
         in_channels: channels of the stride-4 features.
@@ -49,21 +99,60 @@ class GaussianRenderHead(BaseModule):
     """
 
     def __init__(self, in_channels: int, sh_degree: int = 4, num_sources: int = 3,
-                 hidden: int = 64, backend: str = 'auto', tile_size: int = 8,
+                 hidden: int = 64, scale_range=(0.1, 1.0), init_scale: float = 0.5,
+                 opacity: str = 'learned', init_opacity: float = 0.95,
+                 normalize_alpha: bool = True, min_coverage: float = 0.5,
+                 photometric: str = 'l1_ssim', ssim_weight: float = 0.15,
+                 loss_scales=(1, 2, 4, 8), smoothness_weight: float = 0.1, backend: str = 'auto', tile_size: int = 8,
                  max_per_tile: int = 4096, init_cfg=None):
         super().__init__(init_cfg)
+        if opacity not in OPACITY_MODES:
+            raise ValueError(f'GaussianRenderHead: opacity must be one of {OPACITY_MODES}, got '
+                             f'{opacity!r}')
+        if photometric not in ('l1_ssim', 'l2'):
+            raise ValueError("GaussianRenderHead: photometric must be 'l1_ssim' or 'l2', got "
+                             f'{photometric!r}')
+        if not 0 < scale_range[0] < init_scale < scale_range[1]:
+            raise ValueError(f'GaussianRenderHead: need 0 < scale_range[0] < init_scale < '
+                             f'scale_range[1], got scale_range={scale_range}, '
+                             f'init_scale={init_scale}')
+        if not smoothness_weight >= 0:
+            raise ValueError(f'GaussianRenderHead: smoothness_weight must be >= 0, got '
+                             f'{smoothness_weight!r}')
+        if not 0 <= ssim_weight <= 1 or not loss_scales or \
+                any(not isinstance(k, int) or k < 1 for k in loss_scales):
+            raise ValueError('GaussianRenderHead: need 0 <= ssim_weight <= 1 and loss_scales a '
+                             f'non-empty list of positive integers, got {ssim_weight}, '
+                             f'{loss_scales}')
+        if not 0 < init_opacity < 1 or not 0 <= min_coverage < 1:
+            raise ValueError('GaussianRenderHead: need 0 < init_opacity < 1 and '
+                             f'0 <= min_coverage < 1, got {init_opacity}, {min_coverage}')
+        if num_sources < 1 or sh_degree < 0:
+            raise ValueError(f'GaussianRenderHead: need num_sources >= 1 and sh_degree >= 0, got '
+                             f'{num_sources}, {sh_degree}')
         self.sh_degree, self.num_sources = sh_degree, num_sources
+        self.scale_range, self.init_scale = tuple(scale_range), init_scale
+        self.opacity, self.init_opacity = opacity, init_opacity
+        self.normalize_alpha, self.min_coverage = normalize_alpha, min_coverage
+        self.photometric, self.ssim_weight = photometric, ssim_weight
+        self.loss_scales = tuple(loss_scales)
+        self.smoothness_weight = smoothness_weight
         self.backend, self.tile_size, self.max_per_tile = backend, tile_size, max_per_tile
         n_sh = num_sh_coeffs(sh_degree)
+        # outputs: 3 scale, 4 quaternion, 3 * n_sh colour, 1 opacity logit
         self.mlp = nn.Sequential(nn.Conv2d(in_channels + 4, hidden, 1), nn.ReLU(inplace=True),
                                  nn.Conv2d(hidden, hidden, 1), nn.ReLU(inplace=True),
-                                 nn.Conv2d(hidden, 3 + 4 + 3 * n_sh, 1))
+                                 nn.Conv2d(hidden, 3 + 4 + 3 * n_sh + 1, 1))
 
     def init_weights(self):
         super().init_weights()
         last = self.mlp[-1]
         nn.init.normal_(last.weight, std=1e-3)  # start from isotropic, pixel-coloured Gaussians
         nn.init.zeros_(last.bias)
+        lo, hi = self.scale_range
+        with torch.no_grad():  # sigmoids start at init_scale and init_opacity
+            last.bias[:3] = torch.logit(torch.tensor((self.init_scale - lo) / (hi - lo)))
+            last.bias[-1] = torch.logit(torch.tensor(self.init_opacity))
 
     def gaussians(self, feats, depth, prob, rgb, K, cam2world) -> Dict[str, torch.Tensor]:
         """Gaussians of S source views.
@@ -72,42 +161,79 @@ class GaussianRenderHead(BaseModule):
         K (S, 3, 3) at (h, w); cam2world (S, 4, 4) -> dict of (G, ...) tensors, G = S*h*w.
         """
         S, _, h, w = feats.shape
-        out = self.mlp(torch.cat([feats, depth[:, None], rgb], 1))  # (S, 7 + 3K, h, w)
+        out = self.mlp(torch.cat([feats, depth[:, None], rgb], 1))  # (S, 8 + 3K, h, w)
         out = out.permute(0, 2, 3, 1).reshape(S * h * w, -1)
         g = pixel_gaussians(depth, K, cam2world)
-        scales = g['footprint'][:, None] * 0.7 * torch.exp(out[:, :3].clamp(-3, 3))
+        lo, hi = self.scale_range
+        scales = g['footprint'][:, None] * (lo + (hi - lo) * torch.sigmoid(out[:, :3]))
         quats = out[:, 3:7] + torch.tensor([1.0, 0, 0, 0], dtype=out.dtype, device=out.device)
-        sh = out[:, 7:].reshape(S * h * w, -1, 3)
+        sh = out[:, 7:-1].reshape(S * h * w, -1, 3)
         dc = (rgb.permute(0, 2, 3, 1).reshape(-1, 3) - 0.5) / SH_C0
         sh = torch.cat([sh[:, :1] + dc[:, None], sh[:, 1:]], 1)
-        return dict(means=g['means'], scales=scales, quats=quats, sh=sh,
-                    opacities=prob.max(1).values.reshape(-1))
+        if self.opacity == 'learned':
+            opacities = torch.sigmoid(out[:, -1])
+        else:
+            opacities = prob.max(1).values.reshape(-1)
+            if self.opacity == 'max_prob_detached':
+                opacities = opacities.detach()
+        return dict(means=g['means'], scales=scales, quats=quats, sh=sh, opacities=opacities)
 
     def render(self, g, cam2world, K, H, W):
-        """Render Gaussians ``g`` into a view (cam2world (4, 4), K (3, 3) at H x W) -> (H, W, 3)."""
+        """Render Gaussians ``g`` into a view (cam2world (4, 4), K (3, 3) at H x W) -> image
+        (H, W, 3) and accumulated opacity (H, W). With ``normalize_alpha`` the image is the
+        opacity-weighted mean colour of the Gaussians that cover each pixel."""
         viewmat = geometry.invert_rigid(cam2world)
         dirs = F.normalize(g['means'] - cam2world[:3, 3], dim=-1)
         colors = sh_to_rgb(g['sh'], dirs, self.sh_degree)
-        img, _, _ = rasterize_gaussians(g['means'], g['quats'], g['scales'], g['opacities'],
-                                        colors, viewmat, K, W, H, backend=self.backend,
-                                        tile_size=self.tile_size, max_per_tile=self.max_per_tile)
-        return img
+        img, acc, _ = rasterize_gaussians(g['means'], g['quats'], g['scales'], g['opacities'],
+                                          colors, viewmat, K, W, H, backend=self.backend,
+                                          tile_size=self.tile_size,
+                                          max_per_tile=self.max_per_tile)
+        if self.normalize_alpha:
+            img = img / acc.clamp(min=1e-4)[..., None]
+        return img, acc
+
+    def target_loss(self, img, acc, target):
+        """img (H, W, 3), acc (H, W) from :meth:`render`, target (3, H, W) -> scalar loss."""
+        pred = img.permute(2, 0, 1)[None]
+        tgt = target[None]
+        mask = (acc.detach() >= self.min_coverage)[None, None].float() if self.normalize_alpha \
+            else torch.ones_like(acc)[None, None]
+        total = 0
+        for s in self.loss_scales:
+            if s > 1:
+                # masked average pooling: uncovered pixels do not darken the coarse levels
+                mp = F.avg_pool2d(mask, s, ceil_mode=True)
+                p = F.avg_pool2d(pred * mask, s, ceil_mode=True) / mp.clamp(min=1e-6)
+                t = F.avg_pool2d(tgt, s, ceil_mode=True)
+                m = mp >= 0.5
+            else:
+                p, t, m = pred, tgt, mask > 0
+            if self.photometric == 'l2':
+                err = (p - t).square().mean(1, keepdim=True)
+                total = total + (err * m).sum() / m.sum().clamp(min=1)
+            else:
+                total = total + photometric_loss(p.clamp(0, 1), t, m, self.ssim_weight)
+        return total / len(self.loss_scales)
 
     def loss(self, scenes: List[dict], batch_inputs: dict, lifting=None) -> dict:
         """scenes: per scene dict(feats (N, C, h, w), depth_out (MVSNeck output), K (N, 3, 3) at
         (h, w), rgb (N, 3, H, W) in [0, 1]); batch_inputs: ``target_imgs`` (B, T, 3, Ht, Wt) in
         [0, 1], ``target_cam2img``, ``target_cam2world``, ``cam2world``; the lifting module is
-        not needed here."""
+        not needed here. -> loss_render (mean over targets), loss_render_smooth (mean over
+        scenes, when ``smoothness_weight`` > 0), render_psnr (covered pixels)."""
         if 'target_imgs' not in batch_inputs:
             raise KeyError('GaussianRenderHead needs target views: set num_target_views > 0 in '
                            'MultiViewSampleViews')
-        sq, n, psnr = 0.0, 0, []
+        losses, psnr, smooth = [], [], []
         for b, sc in enumerate(scenes):
             if sc['depth_out'] is None:
                 raise ValueError('GaussianRenderHead needs a depth_neck (MVSNeck) output')
             P = batch_inputs['cam2world'][b]
             h, w = sc['feats'].shape[-2:]
             rgb = F.interpolate(sc['rgb'], size=(h, w), mode='area')
+            if self.smoothness_weight:
+                smooth.append(edge_aware_smoothness(sc['depth_out']['depth'], rgb))
             tgt = batch_inputs['target_imgs'][b]
             for t in range(tgt.shape[0]):
                 Pt = batch_inputs['target_cam2world'][b, t]
@@ -117,9 +243,16 @@ class GaussianRenderHead(BaseModule):
                 g = self.gaussians(sc['feats'][src], sc['depth_out']['depth'][src],
                                    sc['depth_out']['prob'][src], rgb[src], sc['K'][src], P[src])
                 H, W = tgt.shape[-2:]
-                img = self.render(g, Pt, Kt, H, W)
-                err = ((img - tgt[t].permute(1, 2, 0)) ** 2)
-                sq = sq + err.sum()
-                n += err.numel()
-                psnr.append(-10 * torch.log10(err.detach().mean().clamp(min=1e-10)))
-        return dict(loss_render=sq / max(n, 1), render_psnr=torch.stack(psnr).mean())
+                img, acc = self.render(g, Pt, Kt, H, W)
+                losses.append(self.target_loss(img, acc, tgt[t]))
+                with torch.no_grad():
+                    m = acc >= self.min_coverage if self.normalize_alpha else \
+                        torch.ones_like(acc, dtype=torch.bool)
+                    if m.any():  # PSNR of the pixels the loss compares
+                        mse = (img.clamp(0, 1) - tgt[t].permute(1, 2, 0)).square()[m].mean()
+                        psnr.append(-10 * torch.log10(mse.clamp(min=1e-10)))
+        out = dict(loss_render=torch.stack(losses).mean(),
+                   render_psnr=torch.stack(psnr).mean() if psnr else losses[0].new_zeros(()))
+        if smooth:
+            out['loss_render_smooth'] = self.smoothness_weight * torch.stack(smooth).mean()
+        return out
