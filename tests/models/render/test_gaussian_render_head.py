@@ -101,6 +101,12 @@ def test_head_starts_from_pixel_colours_and_reports_psnr(scene):
                          scene['rgb'][src].permute(0, 3, 1, 2), scene['K'][None].repeat(S, 1, 1),
                          scene['P'][src])
     torch.testing.assert_close(gp['opacities'], torch.full((S * h * w,), 0.98))
+    const = GaussianRenderHead(in_channels=8, sh_degree=2, num_sources=3, opacity='constant',
+                               init_opacity=0.9)
+    gc = const.gaussians(torch.randn(S, 8, h, w), scene['depth'][src], prob,
+                         scene['rgb'][src].permute(0, 3, 1, 2), scene['K'][None].repeat(S, 1, 1),
+                         scene['P'][src])
+    assert torch.equal(gc['opacities'], torch.full((S * h * w,), 0.9))
     img, _ = head.render(g, scene['P'][TARGET], scene['K'], 60, 80)
     assert _psnr(img, scene['rgb'][TARGET]) > 19.0  # ~ the GT-colour render at init
     scenes = [dict(feats=torch.randn(S, 8, h, w), K=scene['K'][None].repeat(S, 1, 1),

@@ -13,7 +13,7 @@ from ..losses.photometric import photometric_loss
 from .rasterizer import rasterize_gaussians
 from .spherical_harmonics import SH_C0, num_sh_coeffs, sh_to_rgb
 
-OPACITY_MODES = ('max_prob', 'max_prob_detached', 'learned')
+OPACITY_MODES = ('max_prob', 'max_prob_detached', 'learned', 'constant')
 
 
 def edge_aware_smoothness(depth: torch.Tensor, rgb: torch.Tensor,
@@ -76,7 +76,12 @@ class GaussianRenderHead(BaseModule):
       happens to peak (the gradient through the opacity was 5.7x that through the depth).
       'max_prob_detached' keeps the paper's value without that gradient; 'learned' (the default)
       lets the MLP predict it (sigmoid, starting at ``init_opacity``), so the distribution gets
-      the render loss's gradient only through the depth it places the Gaussians at;
+      the render loss's gradient only through the depth it places the Gaussians at. With
+      ``normalize_alpha`` the colour barely depends on a common scale of the opacities, so the
+      learned opacity is free to drift: after the main suite's 600 iterations its median was 0.26
+      and only 35 % of the target pixels stayed covered (>= ``min_coverage``), i.e. the loss
+      gradually drops the pixels it cannot match. 'constant' fixes every opacity at
+      ``init_opacity`` (not yet measured in training; see the README);
     * ``normalize_alpha``: the colour is divided by the accumulated opacity, and only target
       pixels that the sources cover (accumulated opacity >= ``min_coverage``) count: pixels no
       source sees (and the black background) carry no information about the depth;
@@ -172,6 +177,8 @@ class GaussianRenderHead(BaseModule):
         sh = torch.cat([sh[:, :1] + dc[:, None], sh[:, 1:]], 1)
         if self.opacity == 'learned':
             opacities = torch.sigmoid(out[:, -1])
+        elif self.opacity == 'constant':
+            opacities = out.new_full((out.shape[0],), self.init_opacity)
         else:
             opacities = prob.max(1).values.reshape(-1)
             if self.opacity == 'max_prob_detached':
