@@ -71,7 +71,7 @@ def main(argv=None):
             feats = model.extract_2d(imgs)
             h, w = feats.shape[-2:]
             Kf = geometry.scale_intrinsics(K, w / W, h / H)
-            gt = F.interpolate(x['depths'][0][:, None], size=(h, w), mode='nearest-exact')[:, 0]
+            gt = geometry.depth_at_pixels(x['depths'][0], (h, w))
             valid = gt > 0
             # co-visibility of the GT surface in the 2 nearest views
             nb = geometry.nearest_views(c2w, neck.num_neighbors)

@@ -15,6 +15,7 @@ from typing import Tuple
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 
 
 def full_precision(fn):
@@ -59,6 +60,12 @@ def subsample_intrinsics(K: torch.Tensor, s: int) -> torch.Tensor:
     K = K.clone()
     K[..., :2, :] /= s
     return K
+
+
+def depth_at_pixels(depth: torch.Tensor, size) -> torch.Tensor:
+    """Depth maps (N, H, W) sampled at the pixel centres of an (h, w) grid over the same image
+    (nearest-exact: centre-aligned, no blending across depth edges) -> (N, h, w)."""
+    return F.interpolate(depth[:, None], size=tuple(size), mode='nearest-exact')[:, 0]
 
 
 def scale_intrinsics(K: torch.Tensor, sx: float, sy: float) -> torch.Tensor:

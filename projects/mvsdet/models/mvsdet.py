@@ -3,7 +3,6 @@ method-specific lives here: the lifting is whatever the ``backprojector`` slot h
 from typing import List
 
 import torch
-import torch.nn.functional as F
 from mmdet3d.models.detectors import Base3DDetector
 from mmdet3d.registry import MODELS
 from mmengine.logging import print_log
@@ -115,7 +114,7 @@ class MVSDet(Base3DDetector):
             if gt_depth is None:
                 raise KeyError('proposals_from_gt_depth needs depth maps: LoadMultiViewImages('
                                'load_depth=True)')
-            topk_depth = F.interpolate(gt_depth[:, None], size=(h, w), mode='nearest-exact')
+            topk_depth = geometry.depth_at_pixels(gt_depth, (h, w))[:, None]
             topk_score = torch.ones_like(topk_depth)
         projection = geometry.projection_matrices(K_feat, cam2world)
         points = geometry.voxel_centers(origin.to(feats.dtype), self.n_voxels, self.voxel_size)
@@ -169,8 +168,7 @@ class MVSDet(Base3DDetector):
         total = 0
         for b, sc in enumerate(scenes):
             out = sc['depth_out']
-            gt = F.interpolate(batch_inputs_dict['depths'][b][:, None],
-                               size=out['depth'].shape[-2:], mode='nearest-exact')[:, 0]
+            gt = geometry.depth_at_pixels(batch_inputs_dict['depths'][b], out['depth'].shape[-2:])
             total = total + self.depth_neck.gt_depth_loss(out, gt)
         return total / len(scenes)
 
@@ -184,9 +182,7 @@ class MVSDet(Base3DDetector):
                 continue
             s.pred_depth = scenes[b]['depth_out']['depth'].detach()
             if gt_depth is not None:
-                # GT at the feature map's pixel centres (nearest-exact: centre-aligned)
-                s.gt_depth = F.interpolate(gt_depth[b][:, None], size=s.pred_depth.shape[-2:],
-                                           mode='nearest-exact')[:, 0]
+                s.gt_depth = geometry.depth_at_pixels(gt_depth[b], s.pred_depth.shape[-2:])
         return samples
 
     def _forward(self, batch_inputs_dict: dict, batch_data_samples=None, **kwargs):

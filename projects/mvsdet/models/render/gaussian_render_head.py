@@ -108,8 +108,8 @@ class GaussianRenderHead(BaseModule):
                  opacity: str = 'learned', init_opacity: float = 0.95,
                  normalize_alpha: bool = True, min_coverage: float = 0.5,
                  photometric: str = 'l1_ssim', ssim_weight: float = 0.15,
-                 loss_scales=(1, 2, 4, 8), smoothness_weight: float = 0.1, backend: str = 'auto', tile_size: int = 8,
-                 max_per_tile: int = 4096, init_cfg=None):
+                 loss_scales=(1, 2, 4, 8), smoothness_weight: float = 0.1, backend: str = 'auto',
+                 tile_size: int = 8, max_per_tile: int = 4096, init_cfg=None):
         super().__init__(init_cfg)
         if opacity not in OPACITY_MODES:
             raise ValueError(f'GaussianRenderHead: opacity must be one of {OPACITY_MODES}, got '
