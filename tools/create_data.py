@@ -21,18 +21,34 @@ def _size(s):
         raise argparse.ArgumentTypeError(f'--image-size expects HxW, e.g. 240x320, got {s!r}')
 
 
+def _int_at_least(lo):
+    def parse(s):
+        try:
+            v = int(s)
+        except ValueError:
+            v = None
+        if v is None or v < lo:
+            raise argparse.ArgumentTypeError(f'expected an integer >= {lo}, got {s!r}')
+        return v
+    parse.__name__ = f'integer >= {lo}'
+    return parse
+
+
+positive_int, non_negative_int = _int_at_least(1), _int_at_least(0)
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     sub = p.add_subparsers(dest='dataset', required=True)
     s = sub.add_parser('synthrooms', help='generate the embedded SynthRooms benchmark')
     s.add_argument('--out-dir', required=True)
     s.add_argument('--split', required=True)
-    s.add_argument('--num-scenes', type=int, required=True)
-    s.add_argument('--views-per-scene', type=int, required=True)
-    s.add_argument('--seed', type=int, required=True)
+    s.add_argument('--num-scenes', type=positive_int, required=True)
+    s.add_argument('--views-per-scene', type=positive_int, required=True)
+    s.add_argument('--seed', type=non_negative_int, required=True)
     s.add_argument('--boxes', choices=['aligned', 'oriented'], default='aligned')
     s.add_argument('--image-size', type=_size, default=(240, 320))
-    s.add_argument('--workers', type=int, default=2)
+    s.add_argument('--workers', type=positive_int, default=2)
     s.add_argument('--overwrite', action='store_true')
     for name in ('scannet', 'arkitscenes'):
         c = sub.add_parser(name, help=f'convert the {name} release layout')
@@ -41,19 +57,19 @@ def main(argv=None):
         c.add_argument('--split', required=True)
         if name == 'scannet':
             c.add_argument('--split-file', required=True)
-            c.add_argument('--frames-per-scene', type=int, default=300)
+            c.add_argument('--frames-per-scene', type=positive_int, default=300)
             c.add_argument('--label-map', default=None,
                            help='scannetv2-labels.combined.tsv (default: ROOT/...)')
             c.add_argument('--image-size', type=_size, default=(480, 640),
                            help='written colour/depth size (default 480x640)')
         else:
-            c.add_argument('--frames-per-scene', type=int, default=None)
+            c.add_argument('--frames-per-scene', type=positive_int, default=None)
         c.add_argument('--overwrite', action='store_true')
     a = p.parse_args(argv)
     t0 = time.time()
     try:
         out = _run(a)
-    except (FileExistsError, FileNotFoundError, ValueError, KeyError) as e:
+    except (OSError, ValueError, KeyError) as e:
         print(f'create_data.py: error: {e}', file=sys.stderr)
         return 2
     print(f'wrote {out} in {time.time() - t0:.1f}s')

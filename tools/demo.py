@@ -3,7 +3,7 @@
 Generates a small SynthRooms train/val split (reused when present), checks it (statistics, the
 multi-view depth consistency of its depth maps, pictures of its GT boxes), trains MVSDet-tiny
 (configs/mvsdet/mvsdet_tiny_synthrooms.py) for a short CPU budget with mmengine's Runner,
-evaluates it with mmdet3d's IndoorMetric and our DepthMetric, prints the measured table and
+evaluates it with MultiViewIndoorMetric (mmdet3d's IndoorMetric, means over the classes in the GT) and our DepthMetric, prints the measured table and
 writes prediction pictures. Every number printed is computed in this run.
 """
 import argparse

@@ -1,6 +1,10 @@
 """Evaluate a checkpoint with mmengine's Runner (the same flags as mmdet3d's tools/test.py).
 
-    python tools/test.py CONFIG CKPT [--work-dir DIR] [--cfg-options k=v ...] [--launcher ...]
+    python tools/test.py CONFIG CKPT [--work-dir DIR] [--allow-partial] [--cfg-options k=v ...]
+                         [--launcher ...]
+
+A checkpoint that does not fit the config's model (missing, unexpected or reshaped weights; the
+training-only render head aside) is refused unless ``--allow-partial`` is given.
 """
 import argparse
 import os
@@ -10,6 +14,7 @@ from mmengine.config import Config, DictAction
 from mmengine.runner import Runner
 
 import mvsdet  # noqa: F401
+from mvsdet.engine.checkpoints import check_checkpoint_fits, read_checkpoint
 
 
 def parse_args(argv=None):
@@ -17,6 +22,9 @@ def parse_args(argv=None):
     p.add_argument('config')
     p.add_argument('checkpoint')
     p.add_argument('--work-dir')
+    p.add_argument('--allow-partial', action='store_true',
+                   help='load a checkpoint that fits the model only in part (mmengine\'s '
+                        'strict=False: the rest stays randomly initialised)')
     p.add_argument('--cfg-options', nargs='+', action=DictAction)
     p.add_argument('--launcher', choices=['none', 'pytorch', 'slurm', 'mpi'], default='none')
     p.add_argument('--local_rank', '--local-rank', type=int, default=0)
@@ -33,10 +41,26 @@ def main(argv=None):
         cfg.merge_from_dict(a.cfg_options)
     cfg.work_dir = a.work_dir or cfg.get('work_dir') or osp.join(
         './work_dirs', osp.splitext(osp.basename(a.config))[0])
+    ckpt = read_checkpoint(a.checkpoint, 'checkpoint')
     cfg.load_from = a.checkpoint
     runner = Runner.from_cfg(cfg)
+    if not a.allow_partial:
+        check_checkpoint_fits(runner.model, ckpt, a.checkpoint, 'checkpoint', '--allow-partial')
+    del ckpt
     return runner.test()
 
 
 if __name__ == '__main__':
-    main()
+    import sys
+    try:
+        main()
+    except (FileNotFoundError, KeyError, ValueError) as e:
+        # bad input (config, checkpoint, data): one line naming it, not a traceback through
+        # mmengine; MVSDET_TRACEBACK=1 shows where it came from
+        if os.environ.get('MVSDET_TRACEBACK') == '1':
+            raise
+        msg = str(e.args[0] if isinstance(e, KeyError) and e.args else e)
+        if 'Original Traceback' in msg:  # raised in a DataLoader worker: its own last line
+            msg = msg.strip().splitlines()[-1]
+        print(f'test.py: error: {msg}', file=sys.stderr)
+        sys.exit(2)

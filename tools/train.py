@@ -15,6 +15,7 @@ from mmengine.runner import Runner
 
 import mvsdet  # noqa: F401  (registers the plugin and applies the stack fixes)
 from mvsdet.engine import compat
+from mvsdet.engine.checkpoints import check_checkpoint_fits, read_checkpoint
 
 
 def parse_args(argv=None):
@@ -59,9 +60,30 @@ def main(argv=None):
         cfg.resume, cfg.load_from = True, a.resume
     # torchrun on a machine without CUDA: CPU processes over gloo (tests, debugging)
     compat.distributed_cfg_for_device(cfg)
+    resume_from = a.resume
+    if a.resume == 'auto':
+        from mmengine.runner import find_latest_checkpoint
+        resume_from = find_latest_checkpoint(cfg.work_dir) if osp.isdir(cfg.work_dir) else None
+    ckpt = read_checkpoint(resume_from, '--resume') if resume_from else None
     runner = Runner.from_cfg(cfg)
+    if ckpt is not None:
+        # resuming into another model would continue from partly random weights
+        check_checkpoint_fits(runner.model, ckpt, resume_from, '--resume')
+        del ckpt
     runner.train()
 
 
 if __name__ == '__main__':
-    main()
+    import sys
+    try:
+        main()
+    except (FileNotFoundError, KeyError, ValueError) as e:
+        # bad input (config, checkpoint, data): one line naming it, not a traceback through
+        # mmengine; MVSDET_TRACEBACK=1 shows where it came from
+        if os.environ.get('MVSDET_TRACEBACK') == '1':
+            raise
+        msg = str(e.args[0] if isinstance(e, KeyError) and e.args else e)
+        if 'Original Traceback' in msg:  # raised in a DataLoader worker: its own last line
+            msg = msg.strip().splitlines()[-1]
+        print(f'train.py: error: {msg}', file=sys.stderr)
+        sys.exit(2)

@@ -2,7 +2,7 @@
 _base_ = ['../mvsdet/mvsdet_r50_scannet.py']
 model = dict(depth_neck=None, render_head=None,
              backprojector=dict(_delete_=True, type='NaiveBackprojector', view_chunk=8))
-val_evaluator = [dict(type='IndoorMetric', iou_thr=[0.25, 0.5])]
+val_evaluator = [dict(type='MultiViewIndoorMetric', iou_thr=[0.25, 0.5])]
 test_evaluator = val_evaluator
 train_pipeline = [  # no held-out target views: nothing renders them
     dict(type='MultiViewSampleViews', num_views=40, num_target_views=0, mode='random'),

@@ -11,5 +11,5 @@ train_pipeline = [
     dict(type='PackMultiViewInputs'),
 ]
 train_dataloader = dict(dataset=dict(pipeline=train_pipeline))
-val_evaluator = [dict(type='IndoorMetric', iou_thr=[0.25, 0.5])]
+val_evaluator = [dict(type='MultiViewIndoorMetric', iou_thr=[0.25, 0.5])]
 test_evaluator = val_evaluator

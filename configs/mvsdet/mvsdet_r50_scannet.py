@@ -4,5 +4,5 @@
 # --cfg-options model.allow_scratch_backbone=True.
 _base_ = ['../_base_/default_runtime.py', '../_base_/schedules/mvsdet_12e.py',
           '../_base_/models/mvsdet_r50.py', '../_base_/datasets/scannet_multiview.py']
-val_evaluator = [dict(type='IndoorMetric', iou_thr=[0.25, 0.5]), dict(type='DepthMetric')]
+val_evaluator = [dict(type='MultiViewIndoorMetric', iou_thr=[0.25, 0.5]), dict(type='DepthMetric')]
 test_evaluator = val_evaluator

@@ -20,7 +20,7 @@ model = dict(
     backbone_view_chunk=12)
 optim_wrapper = dict(optimizer=dict(lr=1e-3))
 default_hooks = dict(logger=dict(interval=10))
-val_evaluator = [dict(type='IndoorMetric', iou_thr=[0.25, 0.5]), dict(type='DepthMetric')]
+val_evaluator = [dict(type='MultiViewIndoorMetric', iou_thr=[0.25, 0.5]), dict(type='DepthMetric')]
 test_evaluator = val_evaluator
 
 img_scale = (120, 160)

@@ -6,5 +6,5 @@ model = dict(
                        view_chunk=8),
     render_head=dict(_delete_=True, type='NeRFRenderHead', in_channels=256, num_rays=1024,
                      num_samples=64, near=0.2, far=5.0, hidden=64, view_chunk=8))
-val_evaluator = [dict(type='IndoorMetric', iou_thr=[0.25, 0.5])]
+val_evaluator = [dict(type='MultiViewIndoorMetric', iou_thr=[0.25, 0.5])]
 test_evaluator = val_evaluator

@@ -9,5 +9,5 @@ model = dict(
                        view_chunk=12),
     render_head=dict(_delete_=True, type='NeRFRenderHead', in_channels=feat, num_rays=1024,
                      num_samples=32, near=0.2, far=5.0, hidden=32, view_chunk=12))
-val_evaluator = [dict(type='IndoorMetric', iou_thr=[0.25, 0.5])]
+val_evaluator = [dict(type='MultiViewIndoorMetric', iou_thr=[0.25, 0.5])]
 test_evaluator = val_evaluator

@@ -12,4 +12,4 @@ EXPECTED_MODELS = ['MultiViewDataPreprocessor', 'MVSDet', 'MVSNeck', 'PSSWBackpr
                    'NaiveBackprojector', 'IndoorAnchorFreeHead', 'RotatedIoU3DLossCPU',
                    'MobileNetV2ImageNet', 'GaussianRenderHead', 'NeRFDetBackprojector',
                    'NeRFRenderHead']
-EXPECTED_METRICS = ['DepthMetric']
+EXPECTED_METRICS = ['DepthMetric', 'MultiViewIndoorMetric']

@@ -264,3 +264,16 @@ def check_cameras(n: int, K: torch.Tensor, cam2world: torch.Tensor, who: str,
         raise ValueError(f'{who}: non-finite camera matrices')
     if torch.linalg.det(K.double()).abs().min() < 1e-12:
         raise ValueError(f'{who}: singular intrinsics')
+    # invert_rigid (used for every projection) is exact only for [R|t]: a scaled or sheared pose
+    # would project to the wrong pixels without any error
+    T = cam2world.detach().double()
+    R = T[:, :3, :3]
+    eye = torch.eye(3, dtype=R.dtype, device=R.device)
+    ortho = (R @ R.transpose(1, 2) - eye).abs().amax((1, 2))
+    det = torch.linalg.det(R)
+    row = (T[:, 3] - torch.tensor([0., 0., 0., 1.], dtype=T.dtype, device=T.device)).abs().amax(1)
+    bad = (ortho > 1e-3) | ((det - 1).abs() > 1e-3) | (row > 1e-6)
+    if bad.any():
+        v = int(bad.nonzero()[0])
+        raise ValueError(f'{who}: cam2world of view {v} is not a rigid transform [R|t; 0 0 0 1] '
+                         f'(|R R^T - I| {float(ortho[v]):.2g}, det R {float(det[v]):.4g})')

@@ -36,5 +36,5 @@ val_dataloader = dict(
     dataset=dict(type=dataset_type, data_root=data_root, ann_file='synthrooms_infos_val.pkl',
                  taxonomy=taxonomy, pipeline=test_pipeline, test_mode=True))
 test_dataloader = val_dataloader
-val_evaluator = [dict(type='IndoorMetric', iou_thr=[0.25, 0.5])]
+val_evaluator = [dict(type='MultiViewIndoorMetric', iou_thr=[0.25, 0.5])]
 test_evaluator = val_evaluator

@@ -25,7 +25,7 @@ import cv2
 import numpy as np
 
 from .classes import ARKITSCENES_CLASSES
-from .io import (SceneDirWriter, atomic_dump_pickle, check_can_write_info, encode_depth_png,
+from .io import (SceneDirWriter, atomic_dump_pickle, check_can_write_info, encode_depth_png, prepare_output,
                  encode_jpg, matrix_text)
 from .scannet import subsample_evenly
 
@@ -183,6 +183,20 @@ def convert_arkitscenes(root: str, out_dir: str, split: str, frames_per_scene=No
     if not osp.isdir(split_dir):
         raise FileNotFoundError(f'{split_dir} does not exist (--root must be the 3dod folder)')
     videos = sorted(d for d in glob.glob(osp.join(split_dir, '*')) if osp.isdir(d))
+    if not videos:
+        raise FileNotFoundError(f'{split_dir} holds no video folder; expected <video_id>/ folders '
+                                'with <video_id>_frames/ inside (the 3dod release layout)')
+    if frames_per_scene is not None and (isinstance(frames_per_scene, bool) or
+                                         int(frames_per_scene) != frames_per_scene or
+                                         frames_per_scene < 1):
+        raise ValueError(f'--frames-per-scene must be an integer >= 1, got {frames_per_scene!r}')
+    missing = [osp.basename(v) for v in videos if not osp.isfile(
+        osp.join(v, f'{osp.basename(v)}_frames', 'lowres_wide.traj'))]
+    if missing:
+        raise FileNotFoundError(f'{len(missing)} of {len(videos)} videos in {split_dir} have no '
+                                '<video>_frames/lowres_wide.traj: ' + ', '.join(missing[:5])
+                                + (' ...' if len(missing) > 5 else ''))
+    prepare_output(info_path, overwrite)
     infos = [convert_video(v, out_dir, frames_per_scene) for v in videos]
     metainfo = dict(dataset='arkitscenes', info_version='1.1', classes=list(ARKITSCENES_CLASSES),
                     categories={c: i for i, c in enumerate(ARKITSCENES_CLASSES)},

@@ -10,6 +10,18 @@ import cv2
 import numpy as np
 
 
+def _umask() -> int:
+    m = os.umask(0)
+    os.umask(m)
+    return m
+
+
+def _as_if_created(path: str, mode: int) -> None:
+    """mkstemp / mkdtemp create 0600 / 0700 whatever the umask; a dataset folder is shared, so give
+    the file the mode ``open`` / ``mkdir`` would have given it."""
+    os.chmod(path, mode & ~_umask())
+
+
 def atomic_write_bytes(path: str, data: bytes) -> None:
     d = osp.dirname(osp.abspath(path))
     os.makedirs(d, exist_ok=True)
@@ -17,6 +29,7 @@ def atomic_write_bytes(path: str, data: bytes) -> None:
     try:
         with os.fdopen(fd, 'wb') as f:
             f.write(data)
+        _as_if_created(tmp, 0o666)
         os.replace(tmp, path)
     except BaseException:
         if osp.exists(tmp):
@@ -56,6 +69,7 @@ class SceneDirWriter:
         self.final = osp.join(out_dir, 'posed_images', scene)
         os.makedirs(osp.dirname(self.final), exist_ok=True)
         self.tmp = tempfile.mkdtemp(dir=osp.dirname(self.final), prefix=f'.tmp-{scene}-')
+        _as_if_created(self.tmp, 0o777)
 
     def write(self, name: str, data: bytes) -> str:
         with open(osp.join(self.tmp, name), 'wb') as f:
@@ -86,5 +100,29 @@ class SceneDirWriter:
 
 
 def check_can_write_info(path: str, overwrite: bool) -> None:
+    """Refuses an existing info file unless ``overwrite`` and an output folder that cannot be
+    written, before any work is done."""
+    out_dir = osp.dirname(osp.abspath(path))
+    if osp.exists(out_dir) and not osp.isdir(out_dir):
+        raise NotADirectoryError(f'--out-dir {out_dir} exists and is not a folder')
+    try:
+        os.makedirs(out_dir, exist_ok=True)
+        fd, probe = tempfile.mkstemp(dir=out_dir, prefix='.tmp-probe-')
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as e:
+        raise PermissionError(f'--out-dir {out_dir} cannot be written: '
+                              f'{e.strerror or e}') from None
+    if osp.isdir(path):
+        raise IsADirectoryError(f'{path} is a folder; expected the info file (or nothing) there')
     if osp.exists(path) and not overwrite:
         raise FileExistsError(f'{path} exists; pass --overwrite to replace it')
+
+
+def prepare_output(path: str, overwrite: bool) -> None:
+    """Makes an overwrite all-or-nothing: the old info file is removed before the first scene
+    folder is replaced, so an interrupted run leaves no info file at all (a rerun regenerates the
+    split) instead of an old info file whose poses no longer match the images on disk."""
+    check_can_write_info(path, overwrite)
+    if osp.exists(path):
+        os.unlink(path)

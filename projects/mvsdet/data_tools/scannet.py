@@ -38,7 +38,7 @@ import torch
 
 from ..geometry import scale_intrinsics
 from .classes import SCANNET_CLASSES
-from .io import (SceneDirWriter, atomic_dump_pickle, check_can_write_info, encode_depth_png,
+from .io import (SceneDirWriter, atomic_dump_pickle, check_can_write_info, encode_depth_png, prepare_output,
                  encode_jpg, matrix_text)
 
 # NYU40 ids of the 18 benchmark classes, in SCANNET_CLASSES order (as mmdet3d's preparation)
@@ -161,8 +161,17 @@ def scene_boxes(scan_dir: str, scene: str, align: np.ndarray, label_map: dict):
         seg = np.asarray(json.load(f)['segIndices'])
     if len(seg) != len(pts):
         raise ValueError(f'{scene}: {len(seg)} segment indices for {len(pts)} mesh vertices')
-    with open(osp.join(scan_dir, f'{scene}.aggregation.json')) as f:
-        groups = json.load(f)['segGroups']
+    agg = osp.join(scan_dir, f'{scene}.aggregation.json')
+    with open(agg) as f:
+        try:
+            groups = json.load(f)['segGroups']
+        except (json.JSONDecodeError, KeyError, TypeError) as e:
+            raise ValueError(f'{agg}: expected a JSON object with a "segGroups" list '
+                             f'({type(e).__name__}: {e})') from None
+    for i, g in enumerate(groups if isinstance(groups, list) else [None]):
+        if not (isinstance(g, dict) and 'label' in g and isinstance(g.get('segments'), list)):
+            raise ValueError(f'{agg}: segGroups[{i}] must be an object with "label" and a '
+                             f'"segments" list')
     boxes, labels = [], []
     for g in groups:
         nyu = label_map.get(g['label'])
@@ -238,15 +247,40 @@ def convert_scene(root: str, out_dir: str, scene: str, label_map: dict, frames_p
 def convert_scannet(root: str, out_dir: str, split: str, split_file: str, frames_per_scene=300,
                     overwrite: bool = False, label_map_file: str = None,
                     image_size=(480, 640)) -> str:
+    if frames_per_scene is not None and (isinstance(frames_per_scene, bool) or
+                                         int(frames_per_scene) != frames_per_scene or
+                                         frames_per_scene < 1):
+        raise ValueError(f'--frames-per-scene must be an integer >= 1, got {frames_per_scene!r}')
     info_path = osp.join(out_dir, f'scannet_infos_{split}.pkl')
     check_can_write_info(info_path, overwrite)
+    if not osp.isfile(split_file):
+        raise FileNotFoundError(f'--split-file {split_file} does not exist')
+    scenes, first_line = [], {}
     with open(split_file) as f:
-        scenes = [s.strip() for s in f if s.strip()]
+        for n, line in enumerate(f, 1):
+            sc = line.strip()
+            if not sc:
+                continue
+            if sc in first_line:
+                raise ValueError(f'{split_file}:{n}: scene {sc} is listed again (first on line '
+                                 f'{first_line[sc]}); a split lists each scene once')
+            first_line[sc] = n
+            scenes.append(sc)
+    if not scenes:
+        raise ValueError(f'{split_file}: lists no scene; expected one scene id (e.g. '
+                         'scene0000_00) per line')
+    # a long conversion must not fail at its 500th scene for a file that was missing all along
+    missing = [sc for sc in scenes if not osp.isfile(osp.join(root, 'scans', sc, f'{sc}.sens'))]
+    if missing:
+        raise FileNotFoundError(f'{len(missing)} of {len(scenes)} scenes in {split_file} have no '
+                                f'{osp.join(root, "scans", "<scene>", "<scene>.sens")}: '
+                                + ', '.join(missing[:5]) + (' ...' if len(missing) > 5 else ''))
     label_map_file = label_map_file or osp.join(root, 'scannetv2-labels.combined.tsv')
     if not osp.isfile(label_map_file):
         raise FileNotFoundError(f'label map {label_map_file} does not exist (ScanNet ships it '
                                 'as scannetv2-labels.combined.tsv at the release root)')
     label_map = read_label_map(label_map_file)
+    prepare_output(info_path, overwrite)
     infos = [convert_scene(root, out_dir, s, label_map, frames_per_scene, image_size)
              for s in scenes]
     metainfo = dict(dataset='scannet', info_version='1.1', classes=list(SCANNET_CLASSES),

@@ -748,11 +748,25 @@ def create_split(out_dir: str, split: str, num_scenes: int, views_per_scene: int
                  boxes: str = 'aligned', image_size=(240, 320), workers: int = 2,
                  overwrite: bool = False, progress: bool = True) -> str:
     """Generate ``num_scenes`` scenes and ``<out_dir>/synthrooms_infos_<split>.pkl``. Returns its path."""
-    from .io import atomic_dump_pickle, check_can_write_info
-    info_path = osp.join(out_dir, f'synthrooms_infos_{split}.pkl')
-    check_can_write_info(info_path, overwrite)
+    from .io import atomic_dump_pickle, check_can_write_info, prepare_output
+    for name, v, lo in (('--num-scenes', num_scenes, 1), ('--views-per-scene', views_per_scene, 1),
+                        ('--seed', seed, 0), ('--workers', workers, 1)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
+            raise ValueError(f'{name} must be an integer >= {lo}, got {v!r}')
     if boxes not in TAXONOMIES:
         raise ValueError(f'--boxes must be one of {sorted(TAXONOMIES)}, got {boxes!r}')
+    if len(image_size) != 2 or min(image_size) < 8:
+        raise ValueError(f'--image-size must be HxW with both >= 8, got {image_size!r}')
+    if not split or osp.sep in split or split.startswith('.'):
+        raise ValueError(f'--split must be a plain name such as train or val, got {split!r}')
+    info_path = osp.join(out_dir, f'synthrooms_infos_{split}.pkl')
+    check_can_write_info(info_path, overwrite)
+    prepare_output(info_path, overwrite)
+    # hidden scene folders of a run that was killed mid-scene
+    import glob
+    import shutil
+    for stale in glob.glob(osp.join(out_dir, 'posed_images', f'.tmp-{split}_*')):
+        shutil.rmtree(stale, ignore_errors=True)
     jobs = [(out_dir, f'{split}_{i:04d}', seed, i, views_per_scene, boxes, tuple(image_size))
             for i in range(num_scenes)]
     infos = []

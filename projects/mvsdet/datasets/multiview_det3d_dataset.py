@@ -52,9 +52,16 @@ class MultiViewDet3DDataset(Det3DDataset):
         if not osp.isfile(self.ann_file):
             raise FileNotFoundError(f'info file {self.ann_file} does not exist (field ann_file); '
                                     'create it with tools/create_data.py')
-        ann = mmengine.load(self.ann_file)
+        try:
+            ann = mmengine.load(self.ann_file)
+        except Exception as e:  # noqa: BLE001 - EOFError, UnpicklingError, ... name no file
+            raise ValueError(f'{self.ann_file} (field ann_file) is not a readable info pickle '
+                             f'({type(e).__name__}: {e}); regenerate it with '
+                             'tools/create_data.py') from None
         if not isinstance(ann, dict) or 'data_list' not in ann or 'metainfo' not in ann:
             raise ValueError(f'{self.ann_file}: expected a dict with "metainfo" and "data_list"')
+        if not ann['data_list']:
+            raise ValueError(f'{self.ann_file}: data_list holds no scene')
         file_classes = tuple(ann['metainfo'].get('classes', ()))
         if file_classes != tuple(TAXONOMY_CLASSES[self.taxonomy]):
             raise ValueError(
@@ -63,7 +70,14 @@ class MultiViewDet3DDataset(Det3DDataset):
         for k, v in ann['metainfo'].items():
             if k != 'classes':
                 self._metainfo.setdefault(k, v)
-        return [self.parse_data_info(dict(info)) for info in ann['data_list']]
+        data_list = [self.parse_data_info(dict(info)) for info in ann['data_list']]
+        if not self.test_mode and self.filter_empty_gt and not any(
+                len(d['ann_info']['gt_labels_3d']) for d in data_list):
+            # otherwise mmengine retries 1000 random scenes and blames the image path
+            raise ValueError(f'{self.ann_file}: none of its {len(data_list)} scenes has a box of '
+                             f'the classes {list(self._metainfo["classes"])}; training needs at '
+                             'least one (or set filter_empty_gt=False)')
+        return data_list
 
     def parse_data_info(self, info: dict) -> dict:
         scene = info.get('sample_idx', '?')

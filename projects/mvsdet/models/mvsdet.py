@@ -125,6 +125,14 @@ class MVSDet(Base3DDetector):
         """-> 3D neck levels, valid masks (B, 1, X, Y, Z), origins (B, 3), per-scene dicts
         (see :meth:`lift_scene`)."""
         imgs = batch_inputs_dict['imgs']
+        # a NaN pixel would flow silently into every voxel that view sees: in predict mode that
+        # means no detections and no error at all (training at least stops at the loss check)
+        finite = torch.isfinite(imgs.flatten(2)).all(-1)  # (B, N)
+        if not finite.all():
+            b, v = (int(i) for i in (~finite).nonzero()[0])
+            raise ValueError(f'MVSDet: view {v} of scene '
+                             f'{batch_data_samples[b].metainfo.get("scene_id", b)!r} has non-'
+                             'finite pixel values (NaN/inf) after the data preprocessor')
         vols, valids, scenes = [], [], []
         origins = torch.stack([torch.as_tensor(s.metainfo['origin'], device=imgs.device)
                                for s in batch_data_samples]).float()

@@ -9,7 +9,14 @@ from mmdet3d.registry import TRANSFORMS
 def _read(path, flag, scene, field):
     if not osp.isfile(path):
         raise FileNotFoundError(f'scene {scene}: {field} file {path} does not exist')
-    img = cv2.imread(path, flag)
+    with open(path, 'rb') as f:
+        data = f.read()
+    # libjpeg decodes a cut-off JPEG with only a warning on stderr and grey rows below the cut;
+    # a complete one ends with the EOI marker (some writers pad after it)
+    if data[:2] == b'\xff\xd8' and data.rstrip(b'\x00')[-2:] != b'\xff\xd9':
+        raise ValueError(f'scene {scene}: {field} file {path} is a truncated JPEG (no end-of-image '
+                         f'marker after {len(data)} bytes)')
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), flag) if data else None
     if img is None:
         raise ValueError(f'scene {scene}: {field} file {path} could not be decoded')
     return img
@@ -41,8 +48,21 @@ class LoadMultiViewImages(BaseTransform):
             results[prefix + 'ori_shape'] = [im.shape[:2] for im in imgs]
             return imgs
 
+        shape = results.get('image_shape')
+
+        def check_shape(i, im):
+            # the intrinsics in the info file belong to image_shape: an image of another size
+            # would get intrinsics scaled by its own size, i.e. wrong ones
+            if shape is not None and tuple(im.shape[:2]) != tuple(shape):
+                raise ValueError(f'scene {scene}: image {results["img_paths"][i]} is '
+                                 f'{im.shape[0]}x{im.shape[1]}, the info file\'s image_shape is '
+                                 f'{shape[0]}x{shape[1]}')
+
         imgs = load(results['view_idx'], '')
-        load(results.get('target_idx', np.zeros(0, int)), 'target_')
+        targets = results.get('target_idx', np.zeros(0, int))
+        load(targets, 'target_')
+        for i, im in [*zip(results['view_idx'], imgs), *zip(targets, results['target_img'])]:
+            check_shape(i, im)
         if self.load_depth:
             if not results.get('depth_paths'):
                 raise KeyError(f'scene {scene}: load_depth=True but the info has no depth_paths')
@@ -53,6 +73,13 @@ class LoadMultiViewImages(BaseTransform):
                     raise ValueError(f'scene {scene}: depth {results["depth_paths"][i]} must be a '
                                      f'single-channel 16-bit PNG, got shape {d.shape}')
                 if d.shape != im.shape[:2]:
+                    # a depth sensor at another resolution is fine, another aspect is not the
+                    # same camera: resizing it would stretch the depth over the wrong pixels
+                    if abs(d.shape[1] * im.shape[0] / (d.shape[0] * im.shape[1]) - 1) > 0.01:
+                        raise ValueError(
+                            f'scene {scene}: depth {results["depth_paths"][i]} is '
+                            f'{d.shape[0]}x{d.shape[1]}, its image {im.shape[0]}x{im.shape[1]}: '
+                            'expected the same size or aspect ratio')
                     d = cv2.resize(d, im.shape[1::-1], interpolation=cv2.INTER_NEAREST)
                 depth.append(d.astype(np.float32) / results.get('depth_shift', 1000.0))
             results['depth'] = depth

@@ -32,7 +32,16 @@ class PSSWBackprojector(BaseModule):
     def __init__(self, topk: int = 3, delta: float = 0.2, soft_weighting: bool = True,
                  probabilistic_sampling: bool = True, view_chunk: int = 8, init_cfg=None):
         super().__init__(init_cfg)
-        self.topk, self.delta = topk, delta
+        # a negative topk slices silently ([:, :-1]) and a delta <= 0 accepts no voxel, so the
+        # detector would train on an empty volume with every loss 0
+        for name, v in (('topk', topk), ('view_chunk', view_chunk)):
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f'PSSWBackprojector: {name} must be an integer >= 1, got {v!r}')
+        if isinstance(delta, bool) or not isinstance(delta, (int, float)) or not delta > 0 \
+                or delta == float('inf'):
+            raise ValueError(f'PSSWBackprojector: delta must be a finite number > 0 (metres), '
+                             f'got {delta!r}')
+        self.topk, self.delta = topk, float(delta)
         self.soft_weighting, self.probabilistic_sampling = soft_weighting, probabilistic_sampling
         self.view_chunk = view_chunk
 
