@@ -1,6 +1,7 @@
 """Why does MVSNeck's depth learn so little? Measures, on val scenes, what limits plane sweeping.
 
     python tools/diagnose_depth.py CONFIG [CKPT] [--data-root data/synthrooms] [--scenes 10]
+                                   [--match-size HxW] [--neighbors S]
 
 Per scene (views as the config's test pipeline picks them, depth at the feature map's size):
   covisible      share of pixels whose GT surface point is seen by at least one of the 2 nearest
@@ -14,6 +15,8 @@ Per scene (views as the config's test pipeline picks them, depth at the feature 
   net_within1    the network's probability volume (argmax), if CKPT given (else untrained);
   net_rmse / const_rmse   expected-depth RMSE of the network vs the best constant depth (the GT
                  mean of the scene), and rgb_rmse for the raw cost's argmin plane.
+--match-size / --neighbors change only the raw-RGB rows (rgb_*, rgb_const_*: matching on another
+map size or with more neighbours, against the best constant at that size).
 Prints one table row per scene and the means; the last line is a JSON object.
 """
 import argparse
@@ -33,7 +36,19 @@ def main(argv=None):
     p.add_argument('--data-root', default=osp.join(ROOT, 'data/synthrooms'))
     p.add_argument('--ann-file', default='synthrooms_infos_val.pkl')
     p.add_argument('--scenes', type=int, default=10)
+    p.add_argument('--match-size', default=None,
+                   help='HxW of the raw-RGB matching (default: the feature map size)')
+    p.add_argument('--neighbors', type=int, default=None,
+                   help='source views of the raw-RGB matching (default: the neck\'s)')
     a = p.parse_args(argv)
+    if a.neighbors is not None and a.neighbors < 1:
+        p.error(f'--neighbors must be >= 1, got {a.neighbors}')
+    try:
+        match_size = None if a.match_size is None else tuple(
+            int(v) for v in a.match_size.lower().split('x'))
+        assert match_size is None or (len(match_size) == 2 and min(match_size) >= 4)
+    except (ValueError, AssertionError):
+        p.error(f'--match-size expects HxW, e.g. 60x80, got {a.match_size!r}')
     sys.path.insert(0, ROOT)
     import torch.nn.functional as F
     from mmdet3d.registry import DATASETS, MODELS
@@ -45,6 +60,7 @@ def main(argv=None):
     from mvsdet import geometry
     from mvsdet.models.mvs_neck import MVSNeck
     init_default_scope('mmdet3d')
+    torch.manual_seed(0)  # the untrained network is then the same in every run
     cfg = Config.fromfile(a.config)
     if a.checkpoint:  # every weight comes from the checkpoint
         cfg.model.backbone.pretrained = False
@@ -59,7 +75,8 @@ def main(argv=None):
     ds = DATASETS.build(ds_cfg)
     neck = model.depth_neck
     rgb_neck = MVSNeck(in_channels=3, match_channels=3, num_planes=neck.num_planes,
-                       depth_range=neck.depth_range, num_neighbors=neck.num_neighbors)
+                       depth_range=neck.depth_range,
+                       num_neighbors=a.neighbors or neck.num_neighbors)
     planes = neck.planes
     rows = []
     for i in range(min(a.scenes, len(ds))):
@@ -90,26 +107,37 @@ def main(argv=None):
                 ok = inside & (there > 0) & ((there - d).abs() <= 0.05 * d)
                 seen |= ok.reshape(N, h, w)
             gt_plane = (gt[:, None] - planes.view(1, -1, 1, 1)).abs().argmin(1)
-            small = F.interpolate(imgs, size=(h, w), mode='area')
-            cost, vis = rgb_neck.variance_cost(small, Kf, c2w, torch.arange(N), nb)
-            score = cost.mean(1)  # (N, M, h, w): what the regulariser receives
+            hm, wm = match_size or (h, w)
+            Km = geometry.scale_intrinsics(K, wm / W, hm / H)
+            gt_m = geometry.depth_at_pixels(x['depths'][0], (hm, wm))
+            valid_m = gt_m > 0
+            gt_plane_m = (gt_m[:, None] - planes.view(1, -1, 1, 1)).abs().argmin(1)
+            nb_m = geometry.nearest_views(c2w, rgb_neck.num_neighbors)
+            small = F.interpolate(imgs, size=(hm, wm), mode='area')
+            cost, vis = rgb_neck.variance_cost(small, Km, c2w, torch.arange(N), nb_m)
+            score = cost.mean(1)  # (N, M, hm, wm): what the regulariser receives
             seen_only = torch.where(vis[:, 0] > 0, score, torch.full_like(score, float('inf')))
             out = neck(feats, Kf, c2w)
 
-            def within1(plane):
-                return float(((plane - gt_plane).abs() <= 1)[valid].float().mean())
-            dv = gt[valid]
+            def within1(plane, ref=gt_plane, mask=valid):
+                return float(((plane - ref).abs() <= 1)[mask].float().mean())
+            dv, dv_m = gt[valid], gt_m[valid_m]
             row = dict(scene=ds[i]['data_samples'].metainfo['scene_id'],
                        covisible=float(seen[valid].float().mean()),
-                       rgb_within1=within1(score.argmin(1)),
-                       rgb_within1_seen=within1(seen_only.argmin(1)),
+                       rgb_within1=within1(score.argmin(1), gt_plane_m, valid_m),
+                       rgb_within1_seen=within1(seen_only.argmin(1), gt_plane_m, valid_m),
                        const_within1=max(within1(torch.full_like(gt_plane, m))
                                          for m in range(len(planes))),
                        net_within1=within1(out['prob'].argmax(1)),
-                       rgb_rmse=float((planes[score.argmin(1)][valid] - dv).square().mean()
+                       rgb_rmse=float((planes[score.argmin(1)][valid_m] - dv_m).square().mean()
                                       .sqrt()),
                        net_rmse=float((out['depth'][valid] - dv).square().mean().sqrt()),
                        const_rmse=float((dv - dv.mean()).square().mean().sqrt()))
+            if match_size or a.neighbors:  # the constant at the matching's own pixels
+                row.update(rgb_const_within1=max(
+                    within1(torch.full_like(gt_plane_m, m), gt_plane_m, valid_m)
+                    for m in range(len(planes))),
+                    rgb_const_rmse=float((dv_m - dv_m.mean()).square().mean().sqrt()))
         rows.append(row)
         print(' '.join(f'{k}={v:.3f}' if isinstance(v, float) else f'{k}={v}'
                        for k, v in row.items()), flush=True)

@@ -41,7 +41,7 @@ def _one_line_error(r, *needles):
         assert n in last, (n, last)
 
 
-# -- create_data.py synthrooms (B1-B5) --------------------------------------------------------------
+# -- create_data.py synthrooms (B1-B5) -------------------------------------------------------------
 @pytest.mark.parametrize('flag,value', [('--num-scenes', '0'), ('--num-scenes', '-3'),
                                         ('--views-per-scene', '0'), ('--seed', '-1'),
                                         ('--workers', '0')])
@@ -122,7 +122,7 @@ def test_interrupted_overwrite_leaves_no_stale_info(tmp_path, monkeypatch):
     np.testing.assert_allclose(s['cam2world'][0], on_disk, atol=1e-6)
 
 
-# -- LoadMultiViewImages (B6-B8) ----------------------------------------------------------------------
+# -- LoadMultiViewImages (B6-B8) -------------------------------------------------------------------
 def _cfg(root, ann_file, test_mode=True, **over):
     cfg = Config.fromfile(osp.join(ROOT, 'configs/_base_/datasets/synthrooms.py'))
     d = copy.deepcopy((cfg.val_dataloader if test_mode else cfg.train_dataloader)['dataset'])
@@ -188,7 +188,7 @@ def test_image_of_another_size_is_refused(tiny_split, tmp_path):
         ds[0]
 
 
-# -- the dataset (B9, B10) ----------------------------------------------------------------------------
+# -- the dataset (B9, B10) -------------------------------------------------------------------------
 def test_training_split_without_boxes_is_refused(tiny_split, tmp_path):
     root, _ = tiny_split
     path = _edited(root, tmp_path, lambda info: [s.__setitem__('instances', [])
@@ -213,7 +213,7 @@ def test_unreadable_info_file_is_named(tiny_split, tmp_path, content):
         DATASETS.build(_cfg(root, empty))
 
 
-# -- PSSW options (B11-B13) ---------------------------------------------------------------------------
+# -- PSSW options (B11-B13) ------------------------------------------------------------------------
 @pytest.mark.parametrize('opt,value', [('topk', -1), ('topk', 0), ('topk', 2.5), ('delta', -0.2),
                                        ('delta', 0), ('view_chunk', 0)])
 def test_pssw_options_are_checked(opt, value):
@@ -221,7 +221,7 @@ def test_pssw_options_are_checked(opt, value):
         MODELS.build(dict(type='PSSWBackprojector', **{opt: value}))
 
 
-# -- checkpoints (B14, B15) ---------------------------------------------------------------------------
+# -- checkpoints (B14, B15) ------------------------------------------------------------------------
 @pytest.fixture(scope='module')
 def toy_run(tmp_path_factory):
     wd = tmp_path_factory.mktemp('toy')
@@ -275,7 +275,7 @@ def test_imvoxelnet_checkpoint_does_not_fit_mvsdet(tmp_path):
         read_checkpoint('nope.pth', 'checkpoint')
 
 
-# -- converters (B16-B19, missing scenes) -------------------------------------------------------------
+# -- converters (B16-B19, missing scenes) ----------------------------------------------------------
 def test_scannet_split_file_checks(tmp_path):
     root, out = tmp_path / 'scannet', tmp_path / 'out'
     make_scannet(str(root))
@@ -321,7 +321,7 @@ def test_arkitscenes_empty_root_is_refused(tmp_path):
     assert not (tmp_path / 'o' / 'posed_images').exists()
 
 
-# -- the model (B20, B21) ------------------------------------------------------------------------------
+# -- the model (B20, B21) --------------------------------------------------------------------------
 @pytest.fixture(scope='module')
 def tiny_model():
     cfg = Config.fromfile(osp.join(ROOT, 'configs/mvsdet/mvsdet_tiny_synthrooms.py'))
@@ -365,7 +365,7 @@ def test_non_rigid_pose_is_refused_by_the_model(tiny_model):
     geometry.check_cameras(2, torch.eye(3).expand(2, 3, 3), torch.eye(4).expand(2, 4, 4), 'who')
 
 
-# -- evaluation on a split without some classes --------------------------------------------------------
+# -- evaluation on a split without some classes ----------------------------------------------------
 def test_metric_means_over_the_classes_in_the_gt():
     from mmdet3d.structures import DepthInstance3DBoxes
     classes = ('a', 'b', 'c')
@@ -382,7 +382,8 @@ def test_metric_means_over_the_classes_in_the_gt():
         out[name] = m.compute_metrics(m.results)
     assert np.isnan(out['theirs']['mAP_0.25'])  # what mmdet3d reports
     assert out['ours']['mAP_0.25'] == pytest.approx(0.5)  # (1 + 0) / 2 present classes
-    assert out['ours']['mAR_0.25'] == pytest.approx(0.5) and out['ours']['num_classes_evaluated'] == 2
+    assert out['ours']['mAR_0.25'] == pytest.approx(0.5)
+    assert out['ours']['num_classes_evaluated'] == 2
     for k, v in out['theirs'].items():
         if not k.startswith(('mAP', 'mAR')):
             assert out['ours'][k] == v or (np.isnan(v) and np.isnan(out['ours'][k])), k
@@ -398,7 +399,8 @@ def test_train_cli_names_a_truncated_image(tiny_split, tmp_path):
         'data_list', [pickle.load(open(path, 'rb'))['data_list'][0]]), 'one.pkl')
     r = _tool('train.py', osp.join(ROOT, 'configs/imvoxelnet/imvoxelnet_tiny_synthrooms.py'),
               '--work-dir', str(tmp_path / 'wd'), '--cfg-options',
-              f'train_dataloader.dataset.data_root={root}', f'train_dataloader.dataset.ann_file={path}',
+              f'train_dataloader.dataset.data_root={root}',
+              f'train_dataloader.dataset.ann_file={path}',
               f'val_dataloader.dataset.data_root={root}',
               'val_dataloader.dataset.ann_file=synthrooms_infos_tiny.pkl',
               'train_cfg.max_epochs=1', 'model.backbone.pretrained=False')

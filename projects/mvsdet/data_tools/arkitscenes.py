@@ -25,8 +25,8 @@ import cv2
 import numpy as np
 
 from .classes import ARKITSCENES_CLASSES
-from .io import (SceneDirWriter, atomic_dump_pickle, check_can_write_info, encode_depth_png, prepare_output,
-                 encode_jpg, matrix_text)
+from .io import (SceneDirWriter, atomic_dump_pickle, check_can_write_info, encode_depth_png,
+                 encode_jpg, matrix_text, prepare_output)
 from .scannet import subsample_evenly
 
 POSE_TOLERANCE_S = 0.005

@@ -38,8 +38,8 @@ import torch
 
 from ..geometry import scale_intrinsics
 from .classes import SCANNET_CLASSES
-from .io import (SceneDirWriter, atomic_dump_pickle, check_can_write_info, encode_depth_png, prepare_output,
-                 encode_jpg, matrix_text)
+from .io import (SceneDirWriter, atomic_dump_pickle, check_can_write_info, encode_depth_png,
+                 encode_jpg, matrix_text, prepare_output)
 
 # NYU40 ids of the 18 benchmark classes, in SCANNET_CLASSES order (as mmdet3d's preparation)
 SCANNET_NYU40_IDS = (3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 14, 16, 24, 28, 33, 34, 36, 39)

@@ -14,15 +14,16 @@ TRAINING_ONLY_PREFIXES = ('render_head.',)
 
 
 def read_checkpoint(path: str, flag: str) -> dict:
-    """Load a checkpoint on the CPU, or raise a ValueError / FileNotFoundError naming ``path`` and the
-    argument ``flag`` it came from. -> the checkpoint dict (with a ``state_dict``)."""
+    """Load a checkpoint on the CPU, or raise a ValueError / FileNotFoundError naming ``path`` and
+    the argument ``flag`` it came from. -> the checkpoint dict (with a ``state_dict``)."""
     if not osp.isfile(path):
         raise FileNotFoundError(f'{flag} {path}: no such checkpoint file')
     try:
         ckpt = torch.load(path, map_location='cpu', weights_only=False)
     except Exception as e:  # noqa: BLE001 - UnpicklingError, zip reader errors, EOFError, ...
+        first = str(e).splitlines()[0] if str(e) else ''
         raise ValueError(f'{flag} {path} is not a readable checkpoint (corrupt or truncated?): '
-                         f'{type(e).__name__}: {str(e).splitlines()[0] if str(e) else ""}') from None
+                         f'{type(e).__name__}: {first}') from None
     if isinstance(ckpt, dict) and 'state_dict' not in ckpt and ckpt and \
             all(isinstance(v, torch.Tensor) for v in ckpt.values()):
         ckpt = dict(state_dict=ckpt)  # a bare state dict

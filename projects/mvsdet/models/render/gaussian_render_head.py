@@ -81,7 +81,7 @@ class GaussianRenderHead(BaseModule):
       learned opacity is free to drift: after the main suite's 600 iterations its median was 0.26
       and only 35 % of the target pixels stayed covered (>= ``min_coverage``), i.e. the loss
       gradually drops the pixels it cannot match. 'constant' fixes every opacity at
-      ``init_opacity`` (not yet measured in training; see the README);
+      ``init_opacity`` (on the dev split worse than 'learned': RMSE 1.26 vs 1.19 m; README);
     * ``normalize_alpha``: the colour is divided by the accumulated opacity, and only target
       pixels that the sources cover (accumulated opacity >= ``min_coverage``) count: pixels no
       source sees (and the black background) carry no information about the depth;
