@@ -115,7 +115,11 @@ def test_interrupted_overwrite_leaves_no_stale_info(tmp_path, monkeypatch):
     assert not osp.exists(info)
     assert not list((tmp_path / 'posed_images').glob('.tmp-*'))
     monkeypatch.setattr(synthrooms, 'write_scene', real)
+    # what a kill -9 inside a scene leaves: its hidden folder (another split's is not touched)
+    (tmp_path / 'posed_images' / '.tmp-a_0001-k9').mkdir()
+    (tmp_path / 'posed_images' / '.tmp-ab_0001-k9').mkdir()
     synthrooms.create_split(str(tmp_path), 'a', 3, 2, 9, **kw)  # a rerun needs no --overwrite
+    assert [p.name for p in (tmp_path / 'posed_images').glob('.tmp-*')] == ['.tmp-ab_0001-k9']
     with open(info, 'rb') as f:
         s = pickle.load(f)['data_list'][0]
     on_disk = np.loadtxt(tmp_path / 'posed_images' / 'a_0000' / '00000.txt')

@@ -762,10 +762,11 @@ def create_split(out_dir: str, split: str, num_scenes: int, views_per_scene: int
     info_path = osp.join(out_dir, f'synthrooms_infos_{split}.pkl')
     check_can_write_info(info_path, overwrite)
     prepare_output(info_path, overwrite)
-    # hidden scene folders of a run that was killed mid-scene
+    # hidden scene folders of a run of this split that was killed mid-scene
     import glob
     import shutil
-    for stale in glob.glob(osp.join(out_dir, 'posed_images', f'.tmp-{split}_*')):
+    pattern = f'.tmp-{split}_' + '[0-9]' * 4 + '-*'
+    for stale in glob.glob(osp.join(out_dir, 'posed_images', pattern)):
         shutil.rmtree(stale, ignore_errors=True)
     jobs = [(out_dir, f'{split}_{i:04d}', seed, i, views_per_scene, boxes, tuple(image_size))
             for i in range(num_scenes)]
