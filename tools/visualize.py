@@ -1,5 +1,5 @@
-"""Pictures of one scene: predicted (class, score) and GT boxes projected on views, a bird's-eye
-view with both, and predicted vs GT depth with the error map.
+"""Pictures of one scene: predicted (class, score) and GT (class) boxes projected on views, a
+bird's-eye view with both, and GT | predicted depth | absolute error with colour bars.
 
     python tools/visualize.py CONFIG CKPT --scene ID --out DIR [--score-thr 0.3] [--views 4]
 """
@@ -34,7 +34,7 @@ def visualize_scene(model, ds, scene_id, out_dir, score_thr=0.3, n_views=4):
     import cv2
     from mmengine.dataset import pseudo_collate
     from mvsdet import geometry
-    from mvsdet.visualization import birds_eye_view, draw_boxes
+    from mvsdet.visualization import birds_eye_view, depth_error, depth_figure, draw_boxes
     ids = [ds.get_data_info(i)['scene_id'] for i in range(len(ds))]
     if scene_id not in ids:
         raise KeyError(f'scene {scene_id!r} is not in {ds.ann_file} (it has {ids[:5]}...)')
@@ -56,7 +56,7 @@ def visualize_scene(model, ds, scene_id, out_dir, score_thr=0.3, n_views=4):
     for v in np.linspace(0, len(x['imgs']) - 1, n_views).astype(int):
         img = x['imgs'][v].permute(1, 2, 0).numpy()
         K, P = x['cam2img'][v].numpy(), x['cam2world'][v].numpy()
-        img = draw_boxes(img, g_corners, K, P, g_labels, None, thickness=1)
+        img = draw_boxes(img, g_corners, K, P, g_labels, classes, thickness=1)
         img = draw_boxes(img, p_corners, K, P, p_labels, classes, p_scores, thickness=2)
         tiles.append(img)
     views = osp.join(out_dir, f'{scene_id}_views.png')
@@ -71,17 +71,11 @@ def visualize_scene(model, ds, scene_id, out_dir, score_thr=0.3, n_views=4):
     paths = [views, bev]
     if 'pred_depth' in sample:
         pd, gd = sample.pred_depth.numpy(), sample.gt_depth.numpy()
-        rows = []
-        for v in np.linspace(0, len(pd) - 1, n_views).astype(int):
-            err = np.where(gd[v] > 0, np.abs(pd[v] - gd[v]), 0)
-            cm = lambda a, m: cv2.applyColorMap(  # noqa: E731
-                np.clip(a / m * 255, 0, 255).astype(np.uint8), cv2.COLORMAP_TURBO)
-            rows.append(np.concatenate([cm(pd[v], 6), cm(gd[v], 6), cm(err, 1.5)], 1))
-        grid = np.concatenate(rows, 0)
-        grid = cv2.resize(grid, (grid.shape[1] * 3, grid.shape[0] * 3),
-                          interpolation=cv2.INTER_NEAREST)
+        idx = np.linspace(0, len(pd) - 1, n_views).astype(int)
         depth = osp.join(out_dir, f'{scene_id}_depth.png')
-        cv2.imwrite(depth, grid)  # columns: predicted, GT (0-6 m), |error| (0-1.5 m)
+        rmse = float(np.sqrt(np.nanmean(depth_error(pd, gd) ** 2)))
+        depth_figure(depth, gd[idx], pd[idx], f'{scene_id}: MVSNeck expected depth at the '
+                     f'feature map ({pd.shape[1]}x{pd.shape[2]}), RMSE over all views {rmse:.2f} m')
         paths.append(depth)
     return paths
 

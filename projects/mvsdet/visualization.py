@@ -87,3 +87,44 @@ def birds_eye_view(path: str, points: np.ndarray, gt_corners: np.ndarray, gt_lab
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
+
+
+def depth_error(pred: np.ndarray, gt: np.ndarray) -> np.ndarray:
+    """|pred - gt| where the GT is valid (> 0), NaN elsewhere. (..., h, w) -> (..., h, w)."""
+    pred, gt = np.asarray(pred, dtype=np.float64), np.asarray(gt, dtype=np.float64)
+    return np.where(gt > 0, np.abs(pred - gt), np.nan)
+
+
+def depth_figure(path: str, gt: np.ndarray, pred: np.ndarray, title: str = '',
+                 max_depth: float = 6.0, max_error: float = 1.5) -> None:
+    """One row per view: GT | predicted | absolute error, with a colour bar per quantity.
+
+    gt, pred (V, h, w) metres (GT 0 = invalid, drawn grey). Depths share one scale (0 to
+    ``max_depth``), errors another (0 to ``max_error``), so rows can be compared."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    gt, pred = np.asarray(gt), np.asarray(pred)
+    if gt.ndim != 3 or gt.shape != pred.shape or len(gt) == 0:
+        raise ValueError(f'depth_figure: gt and pred must both be (V >= 1, h, w), got '
+                         f'{gt.shape} and {pred.shape}')
+    V = len(gt)
+    err = depth_error(pred, gt)
+    cmap = plt.get_cmap('turbo').copy()
+    cmap.set_bad('0.6')
+    fig, axes = plt.subplots(V, 3, figsize=(9.6, 2.4 * V + 0.6), dpi=100, squeeze=False)
+    for v in range(V):
+        panels = ((np.where(gt[v] > 0, gt[v], np.nan), 'GT depth', max_depth),
+                  (pred[v], 'predicted depth', max_depth),
+                  (err[v], f'|error| (RMSE {np.sqrt(np.nanmean(err[v] ** 2)):.2f} m)', max_error))
+        for c, (img, name, vmax) in enumerate(panels):
+            ax = axes[v, c]
+            im = ax.imshow(img, cmap=cmap, vmin=0, vmax=vmax, interpolation='nearest')
+            ax.set_title(f'view {v}: {name}', fontsize=8)
+            ax.set_xticks([])
+            ax.set_yticks([])
+            fig.colorbar(im, ax=ax, fraction=0.035, pad=0.02).set_label('m', fontsize=7)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)

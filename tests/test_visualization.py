@@ -1,0 +1,45 @@
+"""The drawing helpers: projected boxes land where the camera model puts them, the depth picture
+has its three columns and its error map is |pred - GT| on valid pixels."""
+import cv2
+import numpy as np
+import pytest
+
+from mvsdet.visualization import class_color, depth_error, depth_figure, draw_boxes
+
+
+def test_box_edges_are_drawn_at_their_projection():
+    K = np.array([[100., 0, 63.5], [0, 100., 47.5], [0, 0, 1]])
+    cam2world = np.eye(4)  # OpenCV camera at the origin looking along +z
+    # a 1 m cube 4 m ahead, mmdet3d corner order (x0y0z0, x0y0z1, x0y1z1, x0y1z0, x1...)
+    x0, x1, y0, y1, z0, z1 = -0.5, 0.5, -0.5, 0.5, 3.5, 4.5
+    corners = np.array([[[x0, y0, z0], [x0, y0, z1], [x0, y1, z1], [x0, y1, z0],
+                         [x1, y0, z0], [x1, y0, z1], [x1, y1, z1], [x1, y1, z0]]])
+    img = np.zeros((96, 128, 3), np.uint8)
+    out = draw_boxes(img, corners, K, cam2world, [3], names=['a', 'b', 'c', 'chair'])
+    col = np.array(class_color(3))
+    # the near face's left edge projects to u = 63.5 - 100 * 0.5 / 3.5
+    u = int(round(63.5 - 100 * 0.5 / 3.5))
+    v = int(round(47.5))
+    assert np.abs(out[v, u].astype(int) - col).max() < 80
+    assert out.sum() > 0 and img.sum() == 0  # a copy, not drawn in place
+
+
+def test_depth_error_and_figure(tmp_path):
+    gt = np.array([[[1.0, 0.0], [2.0, 3.0]]])
+    pred = np.array([[[1.5, 9.0], [2.0, 1.0]]])
+    err = depth_error(pred, gt)
+    assert np.isnan(err[0, 0, 1])
+    np.testing.assert_allclose(err[0][~np.isnan(err[0])], [0.5, 0.0, 2.0])
+    rng = np.random.default_rng(0)
+    heights = []
+    for V in (1, 2):
+        g = rng.uniform(0.5, 5, (V, 30, 40))
+        g[:, :3] = 0  # invalid rows
+        path = tmp_path / f'd{V}.png'
+        depth_figure(str(path), g, g + 0.3, title=f'{V} views')
+        im = cv2.imread(str(path))
+        assert im is not None and im.shape[1] > 3 * 40
+        heights.append(im.shape[0])
+    assert heights[1] > heights[0] * 1.5  # one row per view
+    with pytest.raises(ValueError, match=r'\(V >= 1, h, w\)'):
+        depth_figure(str(tmp_path / 'x.png'), np.zeros((0, 4, 4)), np.zeros((0, 4, 4)))
