@@ -74,16 +74,5 @@ def main(argv=None):
 
 
 if __name__ == '__main__':
-    import sys
-    try:
-        main()
-    except (FileNotFoundError, KeyError, ValueError) as e:
-        # bad input (config, checkpoint, data): one line naming it, not a traceback through
-        # mmengine; MVSDET_TRACEBACK=1 shows where it came from
-        if os.environ.get('MVSDET_TRACEBACK') == '1':
-            raise
-        msg = str(e.args[0] if isinstance(e, KeyError) and e.args else e)
-        if 'Original Traceback' in msg:  # raised in a DataLoader worker: its own last line
-            msg = msg.strip().splitlines()[-1]
-        print(f'train.py: error: {msg}', file=sys.stderr)
-        sys.exit(2)
+    from mvsdet.engine.cli import run_main
+    run_main(main, 'train.py')

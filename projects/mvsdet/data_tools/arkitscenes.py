@@ -25,8 +25,8 @@ import cv2
 import numpy as np
 
 from .classes import ARKITSCENES_CLASSES
-from .io import (SceneDirWriter, atomic_dump_pickle, check_can_write_info, encode_depth_png,
-                 encode_jpg, matrix_text, prepare_output)
+from .io import (SceneDirWriter, atomic_dump_pickle, check_can_write_info, check_int_at_least,
+                 encode_depth_png, encode_jpg, matrix_text, prepare_output)
 from .scannet import subsample_evenly
 
 POSE_TOLERANCE_S = 0.005
@@ -186,10 +186,8 @@ def convert_arkitscenes(root: str, out_dir: str, split: str, frames_per_scene=No
     if not videos:
         raise FileNotFoundError(f'{split_dir} holds no video folder; expected <video_id>/ folders '
                                 'with <video_id>_frames/ inside (the 3dod release layout)')
-    if frames_per_scene is not None and (isinstance(frames_per_scene, bool) or
-                                         int(frames_per_scene) != frames_per_scene or
-                                         frames_per_scene < 1):
-        raise ValueError(f'--frames-per-scene must be an integer >= 1, got {frames_per_scene!r}')
+    if frames_per_scene is not None:
+        check_int_at_least('--frames-per-scene', frames_per_scene, 1)
     missing = [osp.basename(v) for v in videos if not osp.isfile(
         osp.join(v, f'{osp.basename(v)}_frames', 'lowres_wide.traj'))]
     if missing:

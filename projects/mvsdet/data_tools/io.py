@@ -99,6 +99,12 @@ class SceneDirWriter:
         return False
 
 
+def check_int_at_least(flag: str, value, lo: int) -> None:
+    """Raise a ValueError naming ``flag`` unless ``value`` is an integer (not a bool) >= lo."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < lo:
+        raise ValueError(f'{flag} must be an integer >= {lo}, got {value!r}')
+
+
 def check_can_write_info(path: str, overwrite: bool) -> None:
     """Refuses an existing info file unless ``overwrite`` and an output folder that cannot be
     written, before any work is done."""

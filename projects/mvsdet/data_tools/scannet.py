@@ -38,8 +38,8 @@ import torch
 
 from ..geometry import scale_intrinsics
 from .classes import SCANNET_CLASSES
-from .io import (SceneDirWriter, atomic_dump_pickle, check_can_write_info, encode_depth_png,
-                 encode_jpg, matrix_text, prepare_output)
+from .io import (SceneDirWriter, atomic_dump_pickle, check_can_write_info, check_int_at_least,
+                 encode_depth_png, encode_jpg, matrix_text, prepare_output)
 
 # NYU40 ids of the 18 benchmark classes, in SCANNET_CLASSES order (as mmdet3d's preparation)
 SCANNET_NYU40_IDS = (3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 14, 16, 24, 28, 33, 34, 36, 39)
@@ -247,10 +247,8 @@ def convert_scene(root: str, out_dir: str, scene: str, label_map: dict, frames_p
 def convert_scannet(root: str, out_dir: str, split: str, split_file: str, frames_per_scene=300,
                     overwrite: bool = False, label_map_file: str = None,
                     image_size=(480, 640)) -> str:
-    if frames_per_scene is not None and (isinstance(frames_per_scene, bool) or
-                                         int(frames_per_scene) != frames_per_scene or
-                                         frames_per_scene < 1):
-        raise ValueError(f'--frames-per-scene must be an integer >= 1, got {frames_per_scene!r}')
+    if frames_per_scene is not None:
+        check_int_at_least('--frames-per-scene', frames_per_scene, 1)
     info_path = osp.join(out_dir, f'scannet_infos_{split}.pkl')
     check_can_write_info(info_path, overwrite)
     if not osp.isfile(split_file):

@@ -748,11 +748,10 @@ def create_split(out_dir: str, split: str, num_scenes: int, views_per_scene: int
                  boxes: str = 'aligned', image_size=(240, 320), workers: int = 2,
                  overwrite: bool = False, progress: bool = True) -> str:
     """Generate ``num_scenes`` scenes and ``<out_dir>/synthrooms_infos_<split>.pkl``. Returns its path."""
-    from .io import atomic_dump_pickle, check_can_write_info, prepare_output
+    from .io import atomic_dump_pickle, check_int_at_least, prepare_output
     for name, v, lo in (('--num-scenes', num_scenes, 1), ('--views-per-scene', views_per_scene, 1),
                         ('--seed', seed, 0), ('--workers', workers, 1)):
-        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
-            raise ValueError(f'{name} must be an integer >= {lo}, got {v!r}')
+        check_int_at_least(name, v, lo)
     if boxes not in TAXONOMIES:
         raise ValueError(f'--boxes must be one of {sorted(TAXONOMIES)}, got {boxes!r}')
     if len(image_size) != 2 or min(image_size) < 8:
@@ -760,8 +759,7 @@ def create_split(out_dir: str, split: str, num_scenes: int, views_per_scene: int
     if not split or osp.sep in split or split.startswith('.'):
         raise ValueError(f'--split must be a plain name such as train or val, got {split!r}')
     info_path = osp.join(out_dir, f'synthrooms_infos_{split}.pkl')
-    check_can_write_info(info_path, overwrite)
-    prepare_output(info_path, overwrite)
+    prepare_output(info_path, overwrite)  # checks the folder and --overwrite first
     # hidden scene folders of a run of this split that was killed mid-scene
     import glob
     import shutil
