@@ -85,9 +85,8 @@ def main(argv=None):
         imgs, K, c2w = x['imgs'][0], x['cam2img'][0], x['cam2world'][0]
         N, _, H, W = imgs.shape
         with torch.no_grad():
-            feats = model.extract_2d(imgs)
+            feats, Kf, out = model.extract_depth(imgs, K, c2w)
             h, w = feats.shape[-2:]
-            Kf = geometry.scale_intrinsics(K, w / W, h / H)
             gt = geometry.depth_at_pixels(x['depths'][0], (h, w))
             valid = gt > 0
             # co-visibility of the GT surface in the 2 nearest views
@@ -117,7 +116,6 @@ def main(argv=None):
             cost, vis = rgb_neck.variance_cost(small, Km, c2w, torch.arange(N), nb_m)
             score = cost.mean(1)  # (N, M, hm, wm): what the regulariser receives
             seen_only = torch.where(vis[:, 0] > 0, score, torch.full_like(score, float('inf')))
-            out = neck(feats, Kf, c2w)
 
             def within1(plane, ref=gt_plane, mask=valid):
                 return float(((plane - ref).abs() <= 1)[mask].float().mean())

@@ -8,7 +8,9 @@ model = dict(
     backbone=dict(_delete_=True, type='MobileNetV2ImageNet', out_indices=(1, 2, 4, 7),
                   pretrained=True),
     neck=dict(in_channels=[24, 32, 96, 1280], out_channels=feat),
-    depth_neck=dict(in_channels=feat, match_channels=16, view_chunk=12),
+    # the matching prior on the image and the backbone's first stage (out_indices[0] = stride 4):
+    # fixed features that match better than the FPN map and that no loss can unlearn (README)
+    depth_neck=dict(in_channels=feat, match_channels=16, view_chunk=12, prior_source='image'),
     backprojector=dict(view_chunk=12),
     neck_3d=dict(in_channels=feat, out_channels=feat),
     bbox_head=dict(in_channels=feat),

@@ -238,6 +238,56 @@ def test_untrained_neck_with_prior_follows_matching(room):
     assert got[False] < 0.8 * raw  # the check can fail: a random regulariser does not pass it
 
 
+def test_image_prior_matches_fixed_features_that_carry_no_gradient(room):
+    """prior_source='image': the prior matches parameter-free, standardised features (RGB + the
+    backbone's first stage; here the RGB twice, affinely changed, standing in for the stage);
+    an untrained neck follows their matching like the raw cost does, and no gradient reaches
+    them, so no loss can make them match worse."""
+    N = room['rgb'].shape[0]
+    nb = geometry.nearest_views(room['P'], 2)
+    raw_neck = MVSNeck(in_channels=3, match_channels=3, num_planes=12)
+    with torch.no_grad():
+        cost, _ = raw_neck.variance_cost(room['rgb'], room['K'], room['P'], torch.arange(N), nb)
+    raw = _within_one_plane(cost.mean(1).argmin(1), room['gt'], raw_neck.planes)
+    stage = (room['rgb'] * 3 + 1).requires_grad_()
+    imgs = torch.nn.functional.interpolate(room['rgb'], scale_factor=4, mode='nearest')
+    pf = MVSNeck.image_prior_features(imgs, stage)
+    assert pf.shape == (N, 6, 30, 40) and not pf.requires_grad
+    torch.testing.assert_close(pf.mean((0, 2, 3)), torch.zeros(6), atol=1e-5, rtol=0)
+    torch.testing.assert_close(pf.std((0, 2, 3)), torch.ones(6), atol=1e-5, rtol=0)
+    torch.testing.assert_close(pf[:, :3], pf[:, 3:], atol=1e-5, rtol=1e-5)  # scale-free
+    fracs = []
+    for seed in range(2):
+        torch.manual_seed(seed)
+        # random matching features (noise): only the image prior can carry the matching
+        feats = torch.randn(N, 8, 30, 40)
+        neck = MVSNeck(in_channels=8, match_channels=8, num_planes=12, prior_source='image')
+        assert neck.regularizer.enc0[0].weight.shape[1] == 8 + 2  # cost, visibility, prior cost
+        neck.eval()
+        with torch.no_grad():
+            out = neck(feats, room['K'], room['P'], pf)
+        fracs.append(_within_one_plane(out['prob'].argmax(1), room['gt'], neck.planes))
+    assert min(fracs) >= 0.8 * raw, (fracs, raw)
+    # ... and the same neck with the prior on its (noise) features does not
+    torch.manual_seed(0)
+    neck = MVSNeck(in_channels=8, match_channels=8, num_planes=12).eval()
+    with torch.no_grad():
+        out = neck(torch.randn(N, 8, 30, 40), room['K'], room['P'])
+    assert _within_one_plane(out['prob'].argmax(1), room['gt'], neck.planes) < 0.8 * raw
+    neck = MVSNeck(in_channels=8, match_channels=8, num_planes=12, prior_source='image')
+    out = neck(torch.randn(N, 8, 30, 40, requires_grad=True), room['K'], room['P'], pf)
+    out['depth'].mean().backward()
+    assert neck.log_prior_weight.grad != 0 and stage.grad is None
+    with pytest.raises(ValueError, match='prior_feats'):
+        neck(feats, room['K'], room['P'])
+    with pytest.raises(ValueError, match='prior_feats'):
+        neck(feats, room['K'], room['P'], pf[:, :, :20])
+    with pytest.raises(ValueError, match='prior_source'):
+        MVSNeck(in_channels=8, prior_source='rgb')
+    with pytest.raises(ValueError, match='matching_prior'):
+        MVSNeck(in_channels=8, prior_source='image', matching_prior=False)
+
+
 def test_matching_prior_weight_is_learned_and_positive(room):
     neck = MVSNeck(in_channels=3, match_channels=8, num_planes=6, prior_weight=3.0)
     assert neck.log_prior_weight.exp().item() == pytest.approx(3.0)

@@ -232,3 +232,27 @@ def test_chunking_and_checkpointing_change_nothing(tiny_split):
     assert len(pa.scores_3d) == len(pb.scores_3d) > 0
     torch.testing.assert_close(pb.scores_3d, pa.scores_3d, rtol=1e-4, atol=1e-5)
     torch.testing.assert_close(pb.bboxes_3d.tensor, pa.bboxes_3d.tensor, rtol=1e-4, atol=1e-4)
+
+
+@pytest.mark.parametrize('detach', [False, True])
+def test_detach_proposal_scores_cuts_detection_from_the_depth(tiny_split, detach):
+    """The diagnostic switch: with it the detection loss no longer reaches MVSNeck (without it,
+    it does, through the soft weights)."""
+    root, _ = tiny_split
+    cfg = Config.fromfile(TINY)
+    cfg.model.backbone.pretrained = False
+    cfg.model.render_head = None
+    cfg.model.detach_proposal_scores = detach
+    torch.manual_seed(0)
+    model = MODELS.build(cfg.model)
+    model.init_weights()
+    assert model.depth_neck.prior_source == 'image'
+    batch = _batch(root, model, test_mode=False)
+    losses = model(**batch, mode='loss')
+    sum(v for k, v in losses.items() if k.startswith('loss')).backward()
+    g = model.depth_neck.regularizer.head.weight.grad
+    reached = g is not None and g.abs().sum() > 0
+    assert reached != detach
+    with pytest.raises(ValueError, match='detach_proposal_scores'):
+        cfg.model.detach_proposal_scores = 1
+        MODELS.build(cfg.model)

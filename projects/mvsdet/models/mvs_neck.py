@@ -1,5 +1,5 @@
 """MVSNeck: per-view plane-sweep cost volume -> depth probability volume and depth proposals."""
-from typing import Dict
+from typing import Dict, Optional
 
 import torch
 import torch.nn.functional as F
@@ -9,6 +9,8 @@ from torch import nn
 from torch.utils.checkpoint import checkpoint
 
 from .. import geometry
+
+PRIOR_SOURCES = ('features', 'image')
 
 
 def _gn(c):
@@ -78,6 +80,15 @@ class MVSNeck(BaseModule):
         match_channels: features are reduced to this many channels before matching.
         matching_prior: subtract the learned multiple of the normalised cost from the logits.
         prior_weight: alpha at initialisation (> 0).
+        prior_source: what the matching prior matches. 'features': the learned matching features
+            (``reduce`` of FPN level 0) that the cost volume is built from. 'image': fixed,
+            parameter-free low-level features: the RGB image area-pooled to the feature map's
+            size and the backbone's first stride-4 stage, each channel standardised over the
+            scene (no gradient flows back through them); their normalised cost is also one more
+            input channel of the regulariser. Measured on the dev split (README): the FPN level-0
+            map mixes in upsampled stride-8..32 features and matches within one plane of the GT
+            for 43 % of pixels (33 % after the random reduce, 29 % after 300 iterations), RGB +
+            first stage for 68 % (72 % after training: no loss can unlearn it).
         view_chunk: reference views per cost-volume chunk (memory knob, results do not depend on it).
         with_cp: activation checkpointing of the regulariser (training memory).
     """
@@ -85,11 +96,17 @@ class MVSNeck(BaseModule):
     def __init__(self, in_channels: int = 256, match_channels: int = 32, num_planes: int = 12,
                  depth_range=(0.2, 5.0), num_neighbors: int = 2, topk: int = 3,
                  reg_channels=(8, 16), matching_prior: bool = True, prior_weight: float = 3.0,
-                 view_chunk: int = 8, with_cp: bool = False, init_cfg=None):
+                 prior_source: str = 'features', view_chunk: int = 8, with_cp: bool = False,
+                 init_cfg=None):
         super().__init__(init_cfg)
         if num_planes < 2 or not 0 < depth_range[0] < depth_range[1]:
             raise ValueError(f'MVSNeck: need num_planes >= 2 and 0 < d_min < d_max, got '
                              f'num_planes={num_planes}, depth_range={depth_range}')
+        if prior_source not in PRIOR_SOURCES:
+            raise ValueError(f'MVSNeck: prior_source must be one of {PRIOR_SOURCES}, got '
+                             f'{prior_source!r}')
+        if prior_source != 'features' and not matching_prior:
+            raise ValueError(f'MVSNeck: prior_source={prior_source!r} needs matching_prior=True')
         if matching_prior and not prior_weight > 0:
             raise ValueError(f'MVSNeck: prior_weight must be > 0, got {prior_weight}')
         for name, v in (('num_neighbors', num_neighbors), ('topk', topk),
@@ -102,8 +119,11 @@ class MVSNeck(BaseModule):
         self.reduce = nn.Sequential(nn.Conv2d(in_channels, match_channels, 3, 1, 1, bias=False),
                                     nn.BatchNorm2d(match_channels), nn.ReLU(inplace=True),
                                     nn.Conv2d(match_channels, match_channels, 1))
-        # + 1 input channel: the visibility of each (plane, pixel) in the sources
-        self.regularizer = CostRegularizer(match_channels + 1, reg_channels,
+        # + 1 input channel: the visibility of each (plane, pixel) in the sources (+ 1: the
+        # image prior's normalised cost)
+        self.prior_source = prior_source
+        extra = 2 if prior_source == 'image' else 1
+        self.regularizer = CostRegularizer(match_channels + extra, reg_channels,
                                            zero_init_logits=matching_prior)
         self.matching_prior = matching_prior
         if matching_prior:  # alpha = exp(log_alpha) stays positive
@@ -188,10 +208,28 @@ class MVSNeck(BaseModule):
         reference's own feature variance over its pixels: a view whose neighbours show the same
         image (a repeated frame, a still camera) has a cost of pure rounding noise (~1e-8), which
         the plain ratio would turn into O(1) logits with gradients ~1e8 times too large."""
+        return -self.log_prior_weight.exp() * self.normalized_cost(cost, f_ref)
+
+    @staticmethod
+    def normalized_cost(cost: torch.Tensor, f_ref: torch.Tensor) -> torch.Tensor:
+        """cost (V, C, M, h, w), f_ref (V, C, h, w) -> (V, M, h, w): the channel-mean cost over
+        its mean over each view's planes and pixels (floored, see :meth:`prior`)."""
         c = cost.mean(1)
         floor = 0.05 * f_ref.var((2, 3)).mean(1).view(-1, 1, 1, 1)
-        c = c / torch.maximum(c.mean((1, 2, 3), keepdim=True), floor).clamp(min=1e-12)
-        return -self.log_prior_weight.exp() * c
+        return c / torch.maximum(c.mean((1, 2, 3), keepdim=True), floor).clamp(min=1e-12)
+
+    @staticmethod
+    def image_prior_features(imgs: torch.Tensor, stage: torch.Tensor) -> torch.Tensor:
+        """The parameter-free features of ``prior_source='image'``: imgs (N, 3, H, W) (any
+        affine colour normalisation), stage (N, C0, h, w) the backbone's first stride-4 stage ->
+        (N, 3 + C0, h, w), detached, every channel standardised over the scene's views and
+        pixels (so the RGB and the C0 backbone channels weigh by their count, and neither's
+        scale matters)."""
+        rgb = F.interpolate(imgs.detach(), size=stage.shape[-2:], mode='area')
+        x = torch.cat([rgb, stage.detach()], 1)
+        mu = x.mean((0, 2, 3), keepdim=True)
+        sd = x.std((0, 2, 3), keepdim=True).clamp(min=1e-6)
+        return (x - mu) / sd
 
     def gt_depth_loss(self, out: Dict[str, torch.Tensor], gt: torch.Tensor) -> torch.Tensor:
         """Supervision by GT depth, for diagnostics only (MVSDet itself never sees GT depth):
@@ -207,13 +245,15 @@ class MVSNeck(BaseModule):
         l1 = (out['depth'] - gt).abs()
         return ((nll + l1) * ok).sum() / ok.sum().clamp(min=1)
 
-    def forward(self, feats: torch.Tensor, K: torch.Tensor,
-                cam2world: torch.Tensor) -> Dict[str, torch.Tensor]:
+    def forward(self, feats: torch.Tensor, K: torch.Tensor, cam2world: torch.Tensor,
+                prior_feats: Optional[torch.Tensor] = None) -> Dict[str, torch.Tensor]:
         """One scene.
 
         Args:
             feats (N, C, h, w) stride-4 features; K (N, 3, 3) intrinsics at the feature map's
-            resolution; cam2world (N, 4, 4).
+            resolution; cam2world (N, 4, 4); prior_feats (N, Cp, h, w): with
+            ``prior_source='image'`` the features the prior matches
+            (:meth:`image_prior_features`), else unused.
         Returns:
             dict: prob (N, M, h, w) softmax over planes; plane_depth (N, M, h, w) with offsets;
             depth (N, h, w) expected depth; topk_depth, topk_score (N, k, h, w) (raw
@@ -221,6 +261,12 @@ class MVSNeck(BaseModule):
         """
         N, _, h, w = feats.shape
         geometry.check_cameras(N, K, cam2world, 'MVSNeck', 'feature maps')
+        use_image = self.prior_source == 'image'
+        if use_image and (prior_feats is None or prior_feats.shape[0] != N
+                          or prior_feats.shape[-2:] != (h, w)):
+            raise ValueError("MVSNeck: prior_source='image' needs prior_feats (N, C, h, w) of "
+                             f'the feature maps\' N={N}, h={h}, w={w}, got '
+                             f'{None if prior_feats is None else tuple(prior_feats.shape)}')
         if self.training:  # BatchNorm statistics over all views, as in an unchunked pass
             f = self.reduce(feats)
         else:  # running statistics: chunking is exact, and avoids a copy of all N input maps
@@ -231,14 +277,22 @@ class MVSNeck(BaseModule):
         for r0 in range(0, N, self.view_chunk):
             ref = torch.arange(r0, min(N, r0 + self.view_chunk), device=feats.device)
             cost, vis = self.variance_cost(f, K, cam2world, ref, nb[ref])
-            x = torch.cat([cost, vis], 1)
+            if use_image:
+                pcost, _ = self.variance_cost(prior_feats, K, cam2world, ref, nb[ref])
+                c = self.normalized_cost(pcost, prior_feats[ref])
+                del pcost
+                x = torch.cat([cost, vis, c[:, None]], 1)
+            else:
+                x = torch.cat([cost, vis], 1)
             if self.with_cp and self.training:
                 reg = checkpoint(self.regularizer, x, use_reentrant=False)
             else:
                 reg = self.regularizer(x)
             del x
             logit = reg[:, 0]
-            if self.matching_prior:
+            if use_image:
+                logit = logit - self.log_prior_weight.exp() * c
+            elif self.matching_prior:
                 logit = logit + self.prior(cost, f[ref])
             logits.append(logit)
             offsets.append(reg[:, 1])

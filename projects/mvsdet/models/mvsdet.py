@@ -40,7 +40,8 @@ class MVSDet(Base3DDetector):
                  depth_neck=None, render_head=None, render_loss_weight: float = 1.0,
                  feature_stride: int = 4, backbone_view_chunk: int = 20,
                  allow_scratch_backbone: bool = False, proposals_from_gt_depth: bool = False,
-                 depth_supervision_weight: float = 0.0, data_preprocessor=None, train_cfg=None,
+                 depth_supervision_weight: float = 0.0, detach_proposal_scores: bool = False,
+                 data_preprocessor=None, train_cfg=None,
                  test_cfg=None, init_cfg=None):
         super().__init__(data_preprocessor=data_preprocessor, init_cfg=init_cfg)
         self.backbone = MODELS.build(backbone)
@@ -68,6 +69,10 @@ class MVSDet(Base3DDetector):
         if depth_supervision_weight and self.depth_neck is None:
             raise ValueError('MVSDet: depth_supervision_weight > 0 needs a depth_neck')
         self.depth_supervision_weight = depth_supervision_weight
+        if not isinstance(detach_proposal_scores, bool):
+            raise ValueError('MVSDet: detach_proposal_scores must be True or False, got '
+                             f'{detach_proposal_scores!r}')
+        self.detach_proposal_scores = detach_proposal_scores
 
     def init_weights(self):
         try:
@@ -88,28 +93,52 @@ class MVSDet(Base3DDetector):
             super().init_weights()
 
     # -- features ---------------------------------------------------------------------------------
-    def extract_2d(self, imgs: torch.Tensor) -> torch.Tensor:
-        """(N, 3, H, W) normalised images -> (N, C, H/4, W/4) FPN level 0, in view chunks."""
-        out = None
+    def extract_2d(self, imgs: torch.Tensor, with_stage0: bool = False):
+        """(N, 3, H, W) normalised images -> (N, C, H/4, W/4) FPN level 0, in view chunks; with
+        ``with_stage0`` also the backbone's first output stage (N, C0, H/4, W/4), as a tuple."""
+        outs = [None, None]
         for v0 in range(0, imgs.shape[0], self.backbone_view_chunk):
-            x = self.neck(self.backbone(imgs[v0:v0 + self.backbone_view_chunk]))[0]
-            if v0 == 0 and x.shape[0] == imgs.shape[0]:
-                return x
-            if out is None:  # filled in place: a list + cat would hold the N maps twice
-                out = x.new_empty((imgs.shape[0], *x.shape[1:]))
-            out[v0:v0 + x.shape[0]] = x
-        return out
+            b = self.backbone(imgs[v0:v0 + self.backbone_view_chunk])
+            xs = (self.neck(b)[0], b[0].detach()) if with_stage0 else (self.neck(b)[0],)
+            if v0 == 0 and xs[0].shape[0] == imgs.shape[0]:
+                return xs if with_stage0 else xs[0]
+            for i, x in enumerate(xs):
+                if outs[i] is None:  # filled in place: a list + cat would hold the maps twice
+                    outs[i] = x.new_empty((imgs.shape[0], *x.shape[1:]))
+                outs[i][v0:v0 + x.shape[0]] = x
+        return tuple(outs) if with_stage0 else outs[0]
+
+    def extract_depth(self, imgs, K, cam2world):
+        """One scene's 2D features and MVSNeck output: imgs (N, 3, H, W) normalised, K (N, 3, 3)
+        at (H, W), cam2world (N, 4, 4) -> feats (N, C, h, w), K_feat (N, 3, 3) at (h, w), depth_out
+        (:meth:`MVSNeck.forward`'s dict, or None without a depth neck)."""
+        N, _, H, W = imgs.shape
+        geometry.check_cameras(N, K, cam2world, 'MVSDet')
+        image_prior = getattr(self.depth_neck, 'prior_source', None) == 'image'
+        feats = self.extract_2d(imgs, with_stage0=image_prior)
+        prior_feats = None
+        if image_prior:
+            feats, stage0 = feats
+            if stage0.shape[-2:] != feats.shape[-2:]:
+                raise ValueError("MVSDet: MVSNeck(prior_source='image') needs the backbone's "
+                                 f'first output at the FPN level-0 size {tuple(feats.shape[-2:])}'
+                                 f', got {tuple(stage0.shape[-2:])}: set the backbone\'s '
+                                 'out_indices to start at a stride-4 stage')
+            prior_feats = self.depth_neck.image_prior_features(imgs, stage0)
+        h, w = feats.shape[-2:]
+        K_feat = geometry.scale_intrinsics(K, w / W, h / H)
+        depth_out = self.depth_neck(feats, K_feat, cam2world, prior_feats) \
+            if self.depth_neck else None
+        return feats, K_feat, depth_out
 
     def lift_scene(self, imgs, K, cam2world, origin, gt_depth=None):
         """One scene: -> volume (C, X, Y, Z), valid (1, X, Y, Z) and a dict with the 2D ``feats``
         (N, C, h, w), ``depth_out`` (MVSNeck output or None) and ``K`` (N, 3, 3) at (h, w)."""
-        N, _, H, W = imgs.shape
-        geometry.check_cameras(N, K, cam2world, 'MVSDet')
-        feats = self.extract_2d(imgs)
+        feats, K_feat, depth_out = self.extract_depth(imgs, K, cam2world)
         h, w = feats.shape[-2:]
-        K_feat = geometry.scale_intrinsics(K, w / W, h / H)
-        depth_out = self.depth_neck(feats, K_feat, cam2world) if self.depth_neck else None
         topk_depth, topk_score = self.backprojector.select_proposals(depth_out)
+        if self.detach_proposal_scores and topk_score is not None:
+            topk_score = topk_score.detach()
         if self.proposals_from_gt_depth:
             if gt_depth is None:
                 raise KeyError('proposals_from_gt_depth needs depth maps: LoadMultiViewImages('

@@ -213,3 +213,70 @@ def test_edge_aware_smoothness_closed_form():
     edge = img.clone()
     edge[..., 3:] = 1.0  # the colour jumps where the depth does: exp(-1 / 0.05) ~ 0
     assert float(edge_aware_smoothness(step, edge)) < 1e-6
+
+
+@pytest.mark.parametrize('which', ['rendered', 'all'])
+def test_smoothness_acts_on_the_views_that_render(scene, which):
+    """smooth_views='rendered': the smoothness reaches exactly the source views nearest to some
+    target (a view no target uses has no photometric term, and the smoothness alone would only
+    flatten it); 'all' reaches every view. The value is edge_aware_smoothness of those views."""
+    from mvsdet.models.render import edge_aware_smoothness
+    torch.manual_seed(0)
+    N, h, w = 6, 15, 20
+    views = [0, 5, 10, 17, 21, 23]  # the target (20) itself is not a source
+    P = scene['P'][views]
+    K = geometry.scale_intrinsics(scene['K'], w / 80, h / 60)[None].repeat(N, 1, 1)
+    rgb = scene['rgb'][views].permute(0, 3, 1, 2)
+    depth = (1 + torch.rand(N, h, w)).requires_grad_()
+    prob = torch.full((N, 4, h, w), 0.25)
+    head = GaussianRenderHead(in_channels=8, sh_degree=0, num_sources=2, hidden=8,
+                              smoothness_weight=1.0, smooth_views=which)
+    head.init_weights()
+    near = torch.sort((P[:, :3, 3] - scene['P'][TARGET][:3, 3]).norm(dim=-1)).indices[:2]
+    inputs = dict(cam2world=P[None],
+                  target_imgs=scene['rgb'][TARGET].permute(2, 0, 1)[None, None],
+                  target_cam2img=scene['K'][None, None],
+                  target_cam2world=scene['P'][TARGET][None, None])
+    out = head.loss([dict(feats=torch.randn(N, 8, h, w), K=K, rgb=rgb,
+                          depth_out=dict(depth=depth, prob=prob))], inputs)
+    out['loss_render_smooth'].backward()
+    reached = sorted(int(i) for i in (depth.grad.flatten(1).abs().sum(1) > 0).nonzero()[:, 0])
+    want = sorted(near.tolist()) if which == 'rendered' else list(range(N))
+    assert reached == want
+    small = torch.nn.functional.interpolate(rgb, size=(h, w), mode='area')
+    torch.testing.assert_close(out['loss_render_smooth'],
+                               edge_aware_smoothness(depth[want], small[want]))
+    with pytest.raises(ValueError, match='smooth_views'):
+        GaussianRenderHead(in_channels=8, smooth_views='some')
+
+
+@pytest.mark.parametrize('photometric', ['l1_ssim', 'l2'])
+def test_uncovered_pixels_cost_the_uninformed_guess(photometric):
+    """uncovered='penalty': covered pixels compare colours, uncovered ones cost what the target's
+    mean colour would, averaged over all pixels (so uncovering a pixel is not free); fully
+    covered, it is the 'ignore' loss. Closed form at one loss scale."""
+    from mvsdet.models.losses.photometric import photometric_loss
+    torch.manual_seed(0)
+    H, W = 12, 16
+    img, target = torch.rand(H, W, 3), torch.rand(3, H, W)
+    kw = dict(in_channels=8, loss_scales=(1,), photometric=photometric)
+    pen = GaussianRenderHead(uncovered='penalty', **kw)
+    ign = GaussianRenderHead(uncovered='ignore', **kw)
+    full = torch.ones(H, W)
+    torch.testing.assert_close(pen.target_loss(img, full, target),
+                               ign.target_loss(img, full, target))
+    acc = full.clone()
+    acc[:, :5] = 0.2  # below min_coverage
+    m = (acc >= 0.5)[None, None]
+    p, t = img.permute(2, 0, 1)[None], target[None]
+    flat = t.mean((2, 3), keepdim=True).expand_as(t)
+    if photometric == 'l2':
+        err = lambda a: (a - t).square().mean(1, keepdim=True)  # noqa: E731
+        want = ((err(p) * m).sum() + (err(flat) * ~m).sum()) / m.numel()
+    else:
+        want = (photometric_loss(p, t, m, 0.15) * m.sum()
+                + photometric_loss(flat, t, ~m, 0.15) * (~m).sum()) / m.numel()
+    torch.testing.assert_close(pen.target_loss(img, acc, target), want)
+    assert float(ign.target_loss(img, acc, target)) != pytest.approx(float(want))
+    with pytest.raises(ValueError, match='uncovered'):
+        GaussianRenderHead(in_channels=8, uncovered='drop')

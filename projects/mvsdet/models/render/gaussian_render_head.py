@@ -84,7 +84,12 @@ class GaussianRenderHead(BaseModule):
       ``init_opacity`` (on the dev split worse than 'learned': RMSE 1.26 vs 1.19 m; README);
     * ``normalize_alpha``: the colour is divided by the accumulated opacity, and only target
       pixels that the sources cover (accumulated opacity >= ``min_coverage``) count: pixels no
-      source sees (and the black background) carry no information about the depth;
+      source sees (and the black background) carry no information about the depth. With
+      ``uncovered='penalty'`` (default) an uncovered pixel costs what the target's mean colour
+      would (see :meth:`target_loss`): with the mean over covered pixels alone ('ignore') the
+      loss is lowered by uncovering the pixels it cannot match, and on the dev split the
+      regulariser then taught the depth network the opposite of the depth (trained by the render
+      branch alone: 14 % of pixels within one plane, below chance);
     * ``photometric='l1_ssim'``: (1 - w) L1 + w (1 - SSIM) / 2 (self-supervised depth's loss;
       w = ``ssim_weight``), averaged over the ``loss_scales`` (the render and the target
       average-pooled by each factor), which widens the basin a misplaced splat is pulled from;
@@ -95,6 +100,10 @@ class GaussianRenderHead(BaseModule):
       along its ray to wherever its colour happens to match a target: started at GT it renders
       below the GT's own loss while the depth error doubles. Coupling a pixel to its
       neighbours where the image has no edge removes most of those solutions.
+      ``smooth_views``: 'all' (default) smooths every source view; 'rendered' only the views
+      that render some target in the step (on the others it is the only depth loss there is
+      and can only flatten them). Measured on the dev split, 'rendered' did not lower the RMSE
+      (1.159 vs 1.146 m, seed 0), so the default stays;
 
     Args:
         in_channels: channels of the stride-4 features.
@@ -107,8 +116,10 @@ class GaussianRenderHead(BaseModule):
                  hidden: int = 64, scale_range=(0.1, 1.0), init_scale: float = 0.5,
                  opacity: str = 'learned', init_opacity: float = 0.95,
                  normalize_alpha: bool = True, min_coverage: float = 0.5,
+                 uncovered: str = 'penalty',
                  photometric: str = 'l1_ssim', ssim_weight: float = 0.15,
-                 loss_scales=(1, 2, 4, 8), smoothness_weight: float = 0.1, backend: str = 'auto',
+                 loss_scales=(1, 2, 4, 8), smoothness_weight: float = 0.1,
+                 smooth_views: str = 'all', backend: str = 'auto',
                  tile_size: int = 8, max_per_tile: int = 4096, init_cfg=None):
         super().__init__(init_cfg)
         if opacity not in OPACITY_MODES:
@@ -121,6 +132,12 @@ class GaussianRenderHead(BaseModule):
             raise ValueError(f'GaussianRenderHead: need 0 < scale_range[0] < init_scale < '
                              f'scale_range[1], got scale_range={scale_range}, '
                              f'init_scale={init_scale}')
+        if uncovered not in ('penalty', 'ignore'):
+            raise ValueError("GaussianRenderHead: uncovered must be 'penalty' or 'ignore', got "
+                             f'{uncovered!r}')
+        if smooth_views not in ('rendered', 'all'):
+            raise ValueError("GaussianRenderHead: smooth_views must be 'rendered' or 'all', got "
+                             f'{smooth_views!r}')
         if not smoothness_weight >= 0:
             raise ValueError(f'GaussianRenderHead: smoothness_weight must be >= 0, got '
                              f'{smoothness_weight!r}')
@@ -139,9 +156,11 @@ class GaussianRenderHead(BaseModule):
         self.scale_range, self.init_scale = tuple(scale_range), init_scale
         self.opacity, self.init_opacity = opacity, init_opacity
         self.normalize_alpha, self.min_coverage = normalize_alpha, min_coverage
+        self.uncovered = uncovered
         self.photometric, self.ssim_weight = photometric, ssim_weight
         self.loss_scales = tuple(loss_scales)
         self.smoothness_weight = smoothness_weight
+        self.smooth_views = smooth_views
         self.backend, self.tile_size, self.max_per_tile = backend, tile_size, max_per_tile
         n_sh = num_sh_coeffs(sh_degree)
         # outputs: 3 scale, 4 quaternion, 3 * n_sh colour, 1 opacity logit
@@ -201,11 +220,20 @@ class GaussianRenderHead(BaseModule):
         return img, acc
 
     def target_loss(self, img, acc, target):
-        """img (H, W, 3), acc (H, W) from :meth:`render`, target (3, H, W) -> scalar loss."""
+        """img (H, W, 3), acc (H, W) from :meth:`render`, target (3, H, W) -> scalar loss.
+
+        With ``normalize_alpha`` only covered pixels (accumulated opacity >= ``min_coverage``)
+        compare colours. With ``uncovered='penalty'`` an uncovered pixel still counts, at the
+        error of the uninformed guess (the target's mean colour; no gradient), and the sum is
+        over all target pixels: the coverage depends on the depth and the opacity, so with
+        ``'ignore'`` (the mean over covered pixels only) the cheapest way down is to move or fade
+        the Gaussians off the pixels that are hard to match rather than to match them.
+        """
         pred = img.permute(2, 0, 1)[None]
         tgt = target[None]
         mask = (acc.detach() >= self.min_coverage)[None, None].float() if self.normalize_alpha \
             else torch.ones_like(acc)[None, None]
+        penalty = self.normalize_alpha and self.uncovered == 'penalty'
         total = 0
         for s in self.loss_scales:
             if s > 1:
@@ -218,9 +246,19 @@ class GaussianRenderHead(BaseModule):
                 p, t, m = pred, tgt, mask > 0
             if self.photometric == 'l2':
                 err = (p - t).square().mean(1, keepdim=True)
-                total = total + (err * m).sum() / m.sum().clamp(min=1)
+                if penalty:
+                    flat = (t.mean((2, 3), keepdim=True) - t).square().mean(1, keepdim=True)
+                    level = ((err * m).sum() + (flat * ~m).sum()) / m.numel()
+                else:
+                    level = (err * m).sum() / m.sum().clamp(min=1)
+            elif penalty:
+                n, nu = m.sum(), (~m).sum()
+                flat = t.mean((2, 3), keepdim=True).expand_as(t)
+                level = (photometric_loss(p.clamp(0, 1), t, m, self.ssim_weight) * n
+                         + photometric_loss(flat, t, ~m, self.ssim_weight) * nu) / m.numel()
             else:
-                total = total + photometric_loss(p.clamp(0, 1), t, m, self.ssim_weight)
+                level = photometric_loss(p.clamp(0, 1), t, m, self.ssim_weight)
+            total = total + level
         return total / len(self.loss_scales)
 
     def loss(self, scenes: List[dict], batch_inputs: dict, lifting=None) -> dict:
@@ -239,14 +277,18 @@ class GaussianRenderHead(BaseModule):
             P = batch_inputs['cam2world'][b]
             h, w = sc['feats'].shape[-2:]
             rgb = F.interpolate(sc['rgb'], size=(h, w), mode='area')
-            if self.smoothness_weight:
-                smooth.append(edge_aware_smoothness(sc['depth_out']['depth'], rgb))
             tgt = batch_inputs['target_imgs'][b]
+            sources = [torch.sort((P[:, :3, 3] - batch_inputs['target_cam2world'][b, t, :3, 3])
+                                  .norm(dim=-1), stable=True).indices[:self.num_sources]
+                       for t in range(tgt.shape[0])]
+            if self.smoothness_weight:
+                v = torch.arange(P.shape[0], device=P.device) if self.smooth_views == 'all' \
+                    else torch.unique(torch.cat(sources))
+                smooth.append(edge_aware_smoothness(sc['depth_out']['depth'][v], rgb[v]))
             for t in range(tgt.shape[0]):
                 Pt = batch_inputs['target_cam2world'][b, t]
                 Kt = batch_inputs['target_cam2img'][b, t]
-                d = (P[:, :3, 3] - Pt[:3, 3]).norm(dim=-1)
-                src = torch.sort(d, stable=True).indices[:self.num_sources]
+                src = sources[t]
                 g = self.gaussians(sc['feats'][src], sc['depth_out']['depth'][src],
                                    sc['depth_out']['prob'][src], rgb[src], sc['K'][src], P[src])
                 H, W = tgt.shape[-2:]
