@@ -84,12 +84,13 @@ class GaussianRenderHead(BaseModule):
       ``init_opacity`` (on the dev split worse than 'learned': RMSE 1.26 vs 1.19 m; README);
     * ``normalize_alpha``: the colour is divided by the accumulated opacity, and only target
       pixels that the sources cover (accumulated opacity >= ``min_coverage``) count: pixels no
-      source sees (and the black background) carry no information about the depth. With
-      ``uncovered='penalty'`` (default) an uncovered pixel costs what the target's mean colour
-      would (see :meth:`target_loss`): with the mean over covered pixels alone ('ignore') the
-      loss is lowered by uncovering the pixels it cannot match, and on the dev split the
-      regulariser then taught the depth network the opposite of the depth (trained by the render
-      branch alone: 14 % of pixels within one plane, below chance);
+      source sees (and the black background) carry no information about the depth. The mean
+      over covered pixels alone (``uncovered='ignore'``, default) is lowered by uncovering the
+      pixels it cannot match; with ``'penalty'`` an uncovered pixel costs what the target's mean
+      colour would (see :meth:`target_loss`). Measured on the dev split (300 iterations): the
+      penalty keeps 58 % of the target pixels covered instead of 37 %, but the depth RMSE
+      (1.011 / 1.110 m, seeds 0 / 1) is no better than without (1.146 / 0.958 m), so the
+      default stays;
     * ``photometric='l1_ssim'``: (1 - w) L1 + w (1 - SSIM) / 2 (self-supervised depth's loss;
       w = ``ssim_weight``), averaged over the ``loss_scales`` (the render and the target
       average-pooled by each factor), which widens the basin a misplaced splat is pulled from;
@@ -116,7 +117,7 @@ class GaussianRenderHead(BaseModule):
                  hidden: int = 64, scale_range=(0.1, 1.0), init_scale: float = 0.5,
                  opacity: str = 'learned', init_opacity: float = 0.95,
                  normalize_alpha: bool = True, min_coverage: float = 0.5,
-                 uncovered: str = 'penalty',
+                 uncovered: str = 'ignore',
                  photometric: str = 'l1_ssim', ssim_weight: float = 0.15,
                  loss_scales=(1, 2, 4, 8), smoothness_weight: float = 0.1,
                  smooth_views: str = 'all', backend: str = 'auto',
@@ -226,8 +227,8 @@ class GaussianRenderHead(BaseModule):
         compare colours. With ``uncovered='penalty'`` an uncovered pixel still counts, at the
         error of the uninformed guess (the target's mean colour; no gradient), and the sum is
         over all target pixels: the coverage depends on the depth and the opacity, so with
-        ``'ignore'`` (the mean over covered pixels only) the cheapest way down is to move or fade
-        the Gaussians off the pixels that are hard to match rather than to match them.
+        ``'ignore'`` (the mean over covered pixels only) one way down is to move or fade the
+        Gaussians off the pixels that are hard to match rather than to match them.
         """
         pred = img.permute(2, 0, 1)[None]
         tgt = target[None]
