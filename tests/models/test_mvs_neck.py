@@ -185,6 +185,16 @@ def _within_one_plane(plane_idx, gt, planes):
     return float(((plane_idx - gt_plane).abs() <= 1)[valid].float().mean())
 
 
+def _raw_cost_within_one_plane(room):
+    """Within-one-plane fraction of the raw RGB cost's argmin (12 planes, 2 neighbours)."""
+    nb = geometry.nearest_views(room['P'], 2)
+    raw_neck = MVSNeck(in_channels=3, match_channels=3, num_planes=12)
+    with torch.no_grad():
+        cost, _ = raw_neck.variance_cost(room['rgb'], room['K'], room['P'],
+                                         torch.arange(room['rgb'].shape[0]), nb)
+    return _within_one_plane(cost.mean(1).argmin(1), room['gt'], raw_neck.planes)
+
+
 def test_cost_the_regulariser_sees_ranks_planes_by_matching_evidence(room):
     """(a) The argmin of the cost the regulariser receives is within one plane of GT at least as
     often as raw matching with unseen planes excluded; seen entries are the unbiased variance,
@@ -217,12 +227,7 @@ def test_untrained_neck_with_prior_follows_matching(room):
     """(c) At initialisation (random reduce layer and regulariser, matching prior on) the most
     probable plane is within one plane of GT at >= 80 % of the raw cost's rate; without the prior
     the distribution knows nothing of the cost yet."""
-    N = room['rgb'].shape[0]
-    nb = geometry.nearest_views(room['P'], 2)
-    raw_neck = MVSNeck(in_channels=3, match_channels=3, num_planes=12)
-    with torch.no_grad():
-        cost, _ = raw_neck.variance_cost(room['rgb'], room['K'], room['P'], torch.arange(N), nb)
-    raw = _within_one_plane(cost.mean(1).argmin(1), room['gt'], raw_neck.planes)
+    raw = _raw_cost_within_one_plane(room)
     got = {}
     for prior in (True, False):
         fracs = []
@@ -244,11 +249,7 @@ def test_image_prior_matches_fixed_features_that_carry_no_gradient(room):
     an untrained neck follows their matching like the raw cost does, and no gradient reaches
     them, so no loss can make them match worse."""
     N = room['rgb'].shape[0]
-    nb = geometry.nearest_views(room['P'], 2)
-    raw_neck = MVSNeck(in_channels=3, match_channels=3, num_planes=12)
-    with torch.no_grad():
-        cost, _ = raw_neck.variance_cost(room['rgb'], room['K'], room['P'], torch.arange(N), nb)
-    raw = _within_one_plane(cost.mean(1).argmin(1), room['gt'], raw_neck.planes)
+    raw = _raw_cost_within_one_plane(room)
     stage = (room['rgb'] * 3 + 1).requires_grad_()
     imgs = torch.nn.functional.interpolate(room['rgb'], scale_factor=4, mode='nearest')
     pf = MVSNeck.image_prior_features(imgs, stage)
@@ -300,17 +301,22 @@ def test_matching_prior_weight_is_learned_and_positive(room):
         MVSNeck(in_channels=3, num_neighbors=0)
 
 
-def test_gt_depth_loss_teaches_the_neck_depth(room):
+@pytest.mark.parametrize('prior_source', ['features', 'image'])
+def test_gt_depth_loss_teaches_the_neck_depth(room, prior_source):
     """The diagnostic GT-depth supervision (``depth_supervision_weight``) is a loss the neck can
-    learn from: 30 Adam steps on one scene lower the expected depth's error."""
+    learn from, with the prior on either source: 30 Adam steps on one scene lower the expected
+    depth's error."""
     torch.manual_seed(0)
-    neck = MVSNeck(in_channels=3, match_channels=8, num_planes=12, reg_channels=(8, 8))
+    neck = MVSNeck(in_channels=3, match_channels=8, num_planes=12, reg_channels=(8, 8),
+                   prior_source=prior_source)
+    pf = MVSNeck.image_prior_features(room['rgb'], room['rgb']) if prior_source == 'image' \
+        else None
     opt = torch.optim.Adam(neck.parameters(), lr=1e-2)
     gt = room['gt']
     valid = gt > 0
 
     def step():
-        out = neck(room['rgb'], room['K'], room['P'])
+        out = neck(room['rgb'], room['K'], room['P'], pf)
         return neck.gt_depth_loss(out, gt), float((out['depth'] - gt)[valid].square().mean()
                                                    .sqrt())
     first, rmse0 = step()

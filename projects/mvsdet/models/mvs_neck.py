@@ -281,19 +281,17 @@ class MVSNeck(BaseModule):
                 pcost, _ = self.variance_cost(prior_feats, K, cam2world, ref, nb[ref])
                 c = self.normalized_cost(pcost, prior_feats[ref])
                 del pcost
-                x = torch.cat([cost, vis, c[:, None]], 1)
-            else:
-                x = torch.cat([cost, vis], 1)
+            elif self.matching_prior:
+                c = self.normalized_cost(cost, f[ref])
+            x = torch.cat([cost, vis, c[:, None]] if use_image else [cost, vis], 1)
             if self.with_cp and self.training:
                 reg = checkpoint(self.regularizer, x, use_reentrant=False)
             else:
                 reg = self.regularizer(x)
             del x
             logit = reg[:, 0]
-            if use_image:
+            if self.matching_prior:  # = self.prior(), on whichever features it matches
                 logit = logit - self.log_prior_weight.exp() * c
-            elif self.matching_prior:
-                logit = logit + self.prior(cost, f[ref])
             logits.append(logit)
             offsets.append(reg[:, 1])
         prob = torch.cat(logits).softmax(1)  # (N, M, h, w)

@@ -141,7 +141,8 @@ def _target_seen(gt, K, P, Kt, Pt, gt_t):
     return seen.reshape(S, h, w)
 
 
-def test_render_loss_alone_moves_a_uniform_depth_toward_gt():
+@pytest.mark.parametrize('uncovered', ['ignore', 'penalty'])
+def test_render_loss_alone_moves_a_uniform_depth_toward_gt(uncovered):
     """(b) Free per-pixel logits over MVSNeck's planes, from a uniform start, optimised by the
     render loss alone through GaussianRenderHead and the rasterizer: the expected depth's RMSE
     (pixels some target sees, GT within the planes) falls by >= 30 % within 50 steps."""
@@ -163,7 +164,8 @@ def test_render_loss_alone_moves_a_uniform_depth_toward_gt():
     sel = _target_seen(gt, K, P[src], Kt, P[tgt], gt_t) & (gt > 0) & (gt <= planes[-1])
     assert sel.float().mean() > 0.5
     torch.manual_seed(0)
-    head = GaussianRenderHead(in_channels=8, sh_degree=2, num_sources=3, hidden=32)
+    head = GaussianRenderHead(in_channels=8, sh_degree=2, num_sources=3, hidden=32,
+                              uncovered=uncovered)
     head.init_weights()
     feats = torch.randn(3, 8, 30, 40)
     logits = torch.zeros(3, len(planes), 30, 40, requires_grad=True)

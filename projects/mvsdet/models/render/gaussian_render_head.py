@@ -283,9 +283,11 @@ class GaussianRenderHead(BaseModule):
                                   .norm(dim=-1), stable=True).indices[:self.num_sources]
                        for t in range(tgt.shape[0])]
             if self.smoothness_weight:
-                v = torch.arange(P.shape[0], device=P.device) if self.smooth_views == 'all' \
-                    else torch.unique(torch.cat(sources))
-                smooth.append(edge_aware_smoothness(sc['depth_out']['depth'][v], rgb[v]))
+                depth, img = sc['depth_out']['depth'], rgb
+                if self.smooth_views == 'rendered':
+                    v = torch.unique(torch.cat(sources))
+                    depth, img = depth[v], img[v]
+                smooth.append(edge_aware_smoothness(depth, img))
             for t in range(tgt.shape[0]):
                 Pt = batch_inputs['target_cam2world'][b, t]
                 Kt = batch_inputs['target_cam2img'][b, t]
