@@ -73,6 +73,33 @@ def test_test_time_in_place_path_equals_the_autograd_path():
         torch.testing.assert_close(fast[k], slow[k].detach(), rtol=1e-9, atol=1e-9, msg=k)
 
 
+def test_channels_last_regulariser_changes_nothing(monkeypatch):
+    """The cost regulariser runs channels-last (oneDNN's CPU 3D convolutions with few channels
+    are ~2x faster on it): its output and every gradient equal the default layout's up to float
+    rounding (GroupNorm normalises per sample, so no batch statistic is reduced differently)."""
+    from mvsdet.models.mvs_neck import CostRegularizer
+    assert CostRegularizer.memory_format == torch.channels_last_3d
+    g = torch.Generator().manual_seed(0)
+    x0 = torch.randn(3, 18, 12, 15, 20, generator=g)
+    probe = torch.randn(3, 2, 12, 15, 20, generator=g)
+
+    def run():
+        torch.manual_seed(0)
+        reg = CostRegularizer(18, (8, 16))
+        x = x0.clone().requires_grad_()
+        y = reg(x)
+        (y * probe).sum().backward()
+        return y.detach(), x.grad, {n: p.grad for n, p in reg.named_parameters()}
+    y, gx, gp = run()
+    monkeypatch.setattr(CostRegularizer, 'memory_format', torch.contiguous_format)
+    y0, gx0, gp0 = run()
+    torch.testing.assert_close(y, y0, rtol=1e-4, atol=1e-4)  # values O(1); measured 3e-6
+    torch.testing.assert_close(gx, gx0, rtol=1e-4, atol=1e-4)
+    for n in gp0:
+        torch.testing.assert_close(gp[n], gp0[n], rtol=1e-4, atol=1e-4 * gp0[n].abs().max().item(),
+                                   msg=n)
+
+
 def test_outputs_contract_and_chunk_invariance():
     # float64: in float32 the variance's clamp at 0 flips on round-off, which moves single
     # gradients; the chunked and unchunked computations are the same mathematics

@@ -178,52 +178,42 @@ def test_training_step_with_render_loss_reaches_depth(tiny_split):
     assert g is not None and g.abs().sum() > 0  # the photometric loss reaches the depth module
 
 
-def test_chunking_and_checkpointing_change_nothing(tiny_split):
-    """The memory knobs (view chunks of the cost volume and the lifting, activation checkpointing of
-    the regulariser; at test also the backbone's view chunks) leave losses, gradients and
-    predictions unchanged up to float rounding."""
-    root, _ = tiny_split
+def _build_tiny(chunk=12, with_cp=False, backbone_chunk=12):
+    cfg = Config.fromfile(TINY)
+    cfg.model.backbone.pretrained = False
+    cfg.model.depth_neck.update(view_chunk=chunk, with_cp=with_cp)
+    cfg.model.backprojector.view_chunk = chunk
+    cfg.model.backbone_view_chunk = backbone_chunk
+    cfg.model.bbox_head.test_cfg.score_thr = 0.0  # an untrained head: keep its boxes
+    torch.manual_seed(0)
+    m = MODELS.build(cfg.model)
+    m.init_weights()
+    return m
 
-    def build(chunk, with_cp, backbone_chunk=12):
-        cfg = Config.fromfile(TINY)
-        cfg.model.backbone.pretrained = False
-        cfg.model.depth_neck.update(view_chunk=chunk, with_cp=with_cp)
-        cfg.model.backprojector.view_chunk = chunk
-        cfg.model.backbone_view_chunk = backbone_chunk
-        cfg.model.bbox_head.test_cfg.score_thr = 0.0  # an untrained head: keep its boxes
-        torch.manual_seed(0)
-        m = MODELS.build(cfg.model)
-        m.init_weights()
-        return m
-    ref = build(12, False)
-    batch = _batch(root, ref, test_mode=False)
-    x, s = batch['inputs'], batch['data_samples']
 
-    def loss_and_grads(m):
-        torch.manual_seed(1)
-        losses = m(x, s, mode='loss')
-        sum(v for k, v in losses.items() if k.startswith('loss')).backward()
-        return losses, {n: p.grad for n, p in m.named_parameters() if p.grad is not None}
-    want, want_g = loss_and_grads(ref)
-    # training: BatchNorm sees all views of the backbone either way (its chunk stays whole)
-    got, got_g = loss_and_grads(build(5, True))
+def _loss_and_grads(m, batch):
+    torch.manual_seed(1)
+    losses = m(batch['inputs'], batch['data_samples'], mode='loss')
+    sum(v for k, v in losses.items() if k.startswith('loss')).backward()
+    return losses, {n: p.grad for n, p in m.named_parameters() if p.grad is not None}
+
+
+def _assert_same_training_step(got, want):
+    """Losses (or outputs) to 1e-5; gradients per tensor relative to its norm (summation orders differ),
+    plus a floor for gradients that are zero in exact arithmetic (a bias before a
+    shift-invariant BatchNorm or variance) and hold only rounding noise."""
+    (got, got_g), (want, want_g) = got, want
     for k in want:
         torch.testing.assert_close(got[k], want[k], rtol=1e-5, atol=1e-6, msg=k)
     assert got_g.keys() == want_g.keys()
-    # per tensor, relative to its norm (summation order differs between chunkings), plus a floor
-    # for gradients that are zero in exact arithmetic (a bias before a shift-invariant BatchNorm
-    # or variance) and hold only rounding noise
     scale = max(g.norm().item() for g in want_g.values())
     bad = {k: ((got_g[k] - want_g[k]).norm() / want_g[k].norm().clamp(min=1e-12)).item()
            for k in want_g
            if (got_g[k] - want_g[k]).norm() > 1e-3 * want_g[k].norm() + 1e-6 * scale}
     assert not bad, sorted(bad.items(), key=lambda kv: -kv[1])[:5]
-    # test: every chunk, the backbone's included (fresh models: training moved BN statistics)
-    ref, small = build(12, False), build(1, False, backbone_chunk=5)
-    tb = _batch(root, ref, test_mode=True)
-    with torch.no_grad():
-        a = ref.eval()(tb['inputs'], copy.deepcopy(tb['data_samples']), mode='predict')[0]
-        b = small.eval()(tb['inputs'], copy.deepcopy(tb['data_samples']), mode='predict')[0]
+
+
+def _assert_same_prediction(a, b):
     # 1e-4, not 1e-5: the matching prior's cost is scale-free (normalised by its view mean), so
     # the batch-size-dependent rounding of the convolutions is amplified by the untrained
     # features' mean / spread (~200 here); measured 3e-5 m on 2 of 14400 pixels
@@ -232,6 +222,51 @@ def test_chunking_and_checkpointing_change_nothing(tiny_split):
     assert len(pa.scores_3d) == len(pb.scores_3d) > 0
     torch.testing.assert_close(pb.scores_3d, pa.scores_3d, rtol=1e-4, atol=1e-5)
     torch.testing.assert_close(pb.bboxes_3d.tensor, pa.bboxes_3d.tensor, rtol=1e-4, atol=1e-4)
+
+
+def _predict(m, tb):
+    with torch.no_grad():
+        return m.eval()(tb['inputs'], copy.deepcopy(tb['data_samples']), mode='predict')[0]
+
+
+def test_chunking_and_checkpointing_change_nothing(tiny_split):
+    """The memory knobs (view chunks of the cost volume and the lifting, activation checkpointing of
+    the regulariser; at test also the backbone's view chunks) leave losses, gradients and
+    predictions unchanged up to float rounding."""
+    root, _ = tiny_split
+    ref = _build_tiny()
+    batch = _batch(root, ref, test_mode=False)
+    # training: BatchNorm sees all views of the backbone either way (its chunk stays whole)
+    _assert_same_training_step(_loss_and_grads(_build_tiny(5, True), batch),
+                               _loss_and_grads(ref, batch))
+    # test: every chunk, the backbone's included (fresh models: training moved BN statistics)
+    ref, small = _build_tiny(), _build_tiny(1, False, backbone_chunk=5)
+    tb = _batch(root, ref, test_mode=True)
+    _assert_same_prediction(_predict(ref, tb), _predict(small, tb))
+
+
+def test_channels_last_backbone_changes_nothing(tiny_split, monkeypatch):
+    """The backbone runs channels-last (oneDNN's CPU convolutions are faster on it): the 2D
+    features and all their gradients equal the default layout's up to float rounding. BatchNorm
+    on its running statistics: in training mode its batch statistics are reduced in another
+    order, which random-init channels of tiny variance blow up to ~1e-3 (pretrained: 6e-5)."""
+    from mvsdet.models.mvsdet import MVSDet
+    root, _ = tiny_split
+    fast = _build_tiny()
+    assert fast.memory_format_2d == torch.channels_last
+    imgs = _batch(root, fast, test_mode=False)['inputs']['imgs'][0]
+    probe = torch.randn(fast.extract_2d(imgs).shape, generator=torch.Generator().manual_seed(2))
+
+    def features_and_grads():
+        m = _build_tiny().eval()
+        f, s0 = m.extract_2d(imgs, with_stage0=True)
+        assert f.is_contiguous(memory_format=m.memory_format_2d)
+        (f * probe).sum().backward()
+        return ({'fpn': f.detach(), 'stage0': s0},
+                {n: p.grad for n, p in m.named_parameters() if p.grad is not None})
+    got = features_and_grads()
+    monkeypatch.setattr(MVSDet, 'memory_format_2d', torch.contiguous_format)
+    _assert_same_training_step(got, features_and_grads())
 
 
 @pytest.mark.parametrize('detach', [False, True])

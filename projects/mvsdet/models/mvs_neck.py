@@ -33,6 +33,10 @@ class CostRegularizer(nn.Module):
     exactly 0, so that at initialisation the distribution is the matching prior alone.
     """
 
+    # oneDNN's CPU 3D convolutions with few channels run ~2x faster channels-last (forward and
+    # backward, 2 cores); the values do not change beyond float rounding
+    memory_format = torch.channels_last_3d
+
     def __init__(self, in_channels, channels=(8, 16), zero_init_logits=False):
         super().__init__()
         c0, c1 = channels
@@ -47,6 +51,7 @@ class CostRegularizer(nn.Module):
 
     def forward(self, x):
         """x (V, C, M, h, w) -> (V, 2, M, h, w)."""
+        x = x.contiguous(memory_format=self.memory_format)
         s = self.enc0(x)
         y = F.interpolate(self.enc1(s), size=s.shape[-3:], mode='trilinear', align_corners=False)
         return self.head(s + self.up(y))
@@ -278,8 +283,10 @@ class MVSNeck(BaseModule):
             ref = torch.arange(r0, min(N, r0 + self.view_chunk), device=feats.device)
             cost, vis = self.variance_cost(f, K, cam2world, ref, nb[ref])
             if use_image:
-                pcost, _ = self.variance_cost(prior_feats, K, cam2world, ref, nb[ref])
-                c = self.normalized_cost(pcost, prior_feats[ref])
+                # fixed features: no gradient to carry, so the sums may accumulate in place
+                with torch.no_grad():
+                    pcost, _ = self.variance_cost(prior_feats, K, cam2world, ref, nb[ref])
+                    c = self.normalized_cost(pcost, prior_feats[ref])
                 del pcost
             elif self.matching_prior:
                 c = self.normalized_cost(cost, f[ref])

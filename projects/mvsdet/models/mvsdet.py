@@ -36,6 +36,13 @@ class MVSDet(Base3DDetector):
             ``depth_supervise`` switch).
     """
 
+    # channels-last backbone input: oneDNN's CPU convolutions run faster on it (MVSDet-tiny, 2
+    # cores: backbone + FPN forward and backward 0.36 -> 0.27 s); the values do not change beyond
+    # float rounding (tests/models/test_mvsdet.py compares with the default layout). Not for the
+    # 3D neck: ~10 % there, and its train-mode BatchNorm reduces in another order (gradients
+    # 0.7 % apart on the tiny split)
+    memory_format_2d = torch.channels_last
+
     def __init__(self, backbone, neck, backprojector, neck_3d, bbox_head, n_voxels, voxel_size,
                  depth_neck=None, render_head=None, render_loss_weight: float = 1.0,
                  feature_stride: int = 4, backbone_view_chunk: int = 20,
@@ -98,7 +105,8 @@ class MVSDet(Base3DDetector):
         ``with_stage0`` also the backbone's first output stage (N, C0, H/4, W/4), as a tuple."""
         outs = [None, None]
         for v0 in range(0, imgs.shape[0], self.backbone_view_chunk):
-            b = self.backbone(imgs[v0:v0 + self.backbone_view_chunk])
+            b = self.backbone(imgs[v0:v0 + self.backbone_view_chunk].contiguous(
+                memory_format=self.memory_format_2d))
             xs = (self.neck(b)[0], b[0].detach()) if with_stage0 else (self.neck(b)[0],)
             if v0 == 0 and xs[0].shape[0] == imgs.shape[0]:
                 return xs if with_stage0 else xs[0]
