@@ -4,7 +4,8 @@ import cv2
 import numpy as np
 import pytest
 
-from mvsdet.visualization import class_color, depth_error, depth_figure, draw_boxes
+from mvsdet.visualization import (class_color, depth_error, depth_figure, draw_boxes,
+                                  learning_curve_figure)
 
 
 def test_box_edges_are_drawn_at_their_projection():
@@ -43,3 +44,23 @@ def test_depth_error_and_figure(tmp_path):
     assert heights[1] > heights[0] * 1.5  # one row per view
     with pytest.raises(ValueError, match=r'\(V >= 1, h, w\)'):
         depth_figure(str(tmp_path / 'x.png'), np.zeros((0, 4, 4)), np.zeros((0, 4, 4)))
+
+
+def test_learning_curve_figure(tmp_path):
+    """One panel per metric that some point has (depth RMSE only where a method has depth),
+    written whole; malformed curves are refused by name."""
+    curves = {'mvsdet': [dict(iter=100, **{'mAP_0.25': 0.1, 'mAP_0.50': 0.02, 'depth_rmse': 1.0}),
+                         dict(iter=200, **{'mAP_0.25': 0.2, 'mAP_0.50': None, 'depth_rmse': 0.9})],
+              'imvoxelnet': [dict(iter=100, **{'mAP_0.25': 0.15, 'mAP_0.50': 0.03})]}
+    widths = []
+    for name, c in (('all', curves), ('no_depth', {'imvoxelnet': curves['imvoxelnet']})):
+        path = tmp_path / f'{name}.png'
+        learning_curve_figure(str(path), c, title='t')
+        im = cv2.imread(str(path))
+        assert im is not None
+        widths.append(im.shape[1])
+    assert widths[0] > widths[1] * 1.3  # three panels vs two
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith('.tmp')]
+    for bad in ({}, {'a': [{'mAP_0.25': 0.1}]}, {'a': [{'iter': 1}]}):
+        with pytest.raises(ValueError, match='learning_curve_figure'):
+            learning_curve_figure(str(tmp_path / 'x.png'), bad)

@@ -10,6 +10,15 @@ subprocess, so its peak memory (resident set size, sampled every 20 ms; CUDA: ma
 own. Writes ``results/synthrooms_<suite>.json`` (metrics as fractions, the exact command, git
 revision) and ``results/synthrooms_<suite>.md``. ``--quick`` uses a generated 4 + 2 scene split
 and a few iterations: a smoke test, not a result.
+
+    python tools/benchmark.py --suite main --iters 3000 --val-every 300 --seeds 0 1 2 [--resume]
+
+``--val-every N`` scores the val split every N iterations (learning curves:
+``results/synthrooms_curves.json`` and ``.png``). Every run checkpoints a tenth of the way; a suite
+stopped half-way and started again with ``--resume`` keeps its finished runs and continues the
+interrupted one from its last checkpoint, ending with the weights of an uninterrupted run
+(tests/tools/test_benchmark.py). ``--seeds`` trains each run once per seed and reports means,
+``<metric>_std`` and the per-seed figures.
 """
 import argparse
 import json
@@ -66,27 +75,45 @@ SUITES = {
 }
 
 
-def run_one(name, config, options, data_root, iters, work_dir, seed):
-    """Train + test one config in this process; returns its figures."""
+def run_one(name, config, options, data_root, iters, work_dir, seed, resume=False, val_every=0,
+            ckpt_every=None):
+    """Train + test one config in this process; returns its figures.
+
+    A checkpoint is written every ``ckpt_every`` iterations (default: a tenth of the run; only
+    the last is kept). With ``resume`` the run continues from the latest checkpoint in
+    ``work_dir`` (model, optimizer, scheduler and iteration; mmengine replays the data order),
+    so a run longer than one sitting completes; without one it starts afresh. With ``val_every``
+    > 0 the val split is scored every that many iterations (``LearningCurveHook``) and the
+    figures gain ``curve``: a list of ``{'iter', <metric>...}``.
+    """
     import mvsdet  # noqa: F401
     import torch
     from mmengine.config import Config
-    from mmengine.runner import Runner
+    from mmengine.runner import Runner, find_latest_checkpoint
 
     from mvsdet.engine.profiling import PeakMemory
     cfg = Config.fromfile(osp.join(ROOT, config))
     cfg.merge_from_dict(options)
     for loader in ('train_dataloader', 'val_dataloader', 'test_dataloader'):
         cfg[loader].dataset.data_root = data_root
-    cfg.train_cfg = dict(type='IterBasedTrainLoop', max_iters=iters, val_interval=iters + 1)
+    cfg.train_cfg = dict(type='IterBasedTrainLoop', max_iters=iters,
+                         val_interval=val_every if val_every > 0 else iters + 1)
     cfg.param_scheduler = [dict(type='MultiStepLR', by_epoch=False, begin=0, end=iters,
                                 milestones=[int(iters * 0.75), int(iters * 0.92)], gamma=0.1)]
-    cfg.default_hooks.checkpoint = dict(type='CheckpointHook', interval=iters, by_epoch=False,
-                                        max_keep_ckpts=1)
+    cfg.default_hooks.checkpoint = dict(type='CheckpointHook', by_epoch=False, max_keep_ckpts=1,
+                                        interval=ckpt_every or max(1, iters // 10))
     cfg.default_hooks.logger = dict(type='LoggerHook', interval=max(1, min(50, iters // 10)))
+    if val_every > 0:
+        cfg.custom_hooks = list(cfg.get('custom_hooks', [])) + [dict(type='LearningCurveHook')]
     cfg.log_processor = dict(by_epoch=False)
     cfg.randomness = dict(seed=seed)
     cfg.work_dir = work_dir
+    start = 0
+    if resume:
+        last = find_latest_checkpoint(work_dir) if osp.isdir(work_dir) else None
+        if last:
+            start = int(torch.load(last, map_location='cpu', weights_only=False)['meta']['iter'])
+        cfg.resume = True
     runner = Runner.from_cfg(cfg)
     params = sum(p.numel() for p in runner.model.parameters())
     with PeakMemory() as mem_train:
@@ -99,12 +126,19 @@ def run_one(name, config, options, data_root, iters, work_dir, seed):
         test_s = time.time() - t
     n_test = len(runner.test_dataloader.dataset)
     out = dict(name=name, config=config, options=options, iters=iters, params=params,
-               train_s_per_iter=train_s / iters, test_s_per_scene=test_s / n_test,
+               # the iterations this process trained (a resumed run also replays the data order
+               # and, with val_every, validates: then this is not a speed figure)
+               train_s_per_iter=train_s / max(1, iters - start), test_s_per_scene=test_s / n_test,
                peak_train_gib=mem_train.gib, peak_test_gib=mem_test.gib,
                peak_train_cuda_gib=mem_train.cuda_gib, peak_test_cuda_gib=mem_test.cuda_gib,
                **{k: _finite(metrics[k]) for k in ('mAP_0.25', 'mAP_0.50', 'depth_rmse',
                                                    'depth_absrel', 'depth_rmse_best_constant')
                   if k in metrics})
+    if start:
+        out['resumed_from_iter'] = start
+    if val_every > 0:
+        with open(osp.join(work_dir, 'learning_curve.json')) as f:
+            out['curve'] = json.load(f)
     del torch
     return out
 
@@ -209,15 +243,25 @@ def main(argv=None):
     p.add_argument('--out-dir', default=osp.join(ROOT, 'results'))
     p.add_argument('--work-dir', default=osp.join(ROOT, 'work_dirs/benchmark'))
     p.add_argument('--seed', type=int, default=0)
+    p.add_argument('--seeds', type=int, nargs='+',
+                   help='training seeds per run (default: --seed alone). With several, a '
+                   "method's figures are the means over its seeds, with <metric>_std (sample "
+                   'standard deviation) and a "seeds" list of the per-seed figures')
     p.add_argument('--only', nargs='+', help='run only these names of the suite, in this order')
     p.add_argument('--quick', action='store_true', help='tiny data, 4 iterations: a smoke test')
     p.add_argument('--resume', action='store_true',
-                   help='keep the finished runs of results/synthrooms_<suite>.json, run the rest')
+                   help='keep the finished runs of results/synthrooms_<suite>.json, run the rest; '
+                   'a run stopped half-way continues from its last checkpoint in --work-dir')
+    p.add_argument('--val-every', type=int, default=0,
+                   help='score the val split every N iterations: learning curves in the suite '
+                   'JSON and in results/synthrooms_curves.{json,png} (main; other suites: '
+                   'synthrooms_<suite>_curves.*) (0: only at the end)')
     p.add_argument('--run-one', help=argparse.SUPPRESS)
     a = p.parse_args(argv)
     if a.run_one:  # child process: one run, JSON on the last line of stdout
         name, config, options = json.loads(a.run_one)
-        r = run_one(name, config, options, a.data_root, a.iters, a.work_dir, a.seed)
+        r = run_one(name, config, options, a.data_root, a.iters, a.work_dir, a.seed,
+                    resume=a.resume, val_every=a.val_every)
         print('BENCHMARK_RESULT ' + json.dumps(r))
         return 0
     iters = a.iters or (4 if a.quick else {'main': 600, 'ablations': 200, 'gaussian': 200}[a.suite])
@@ -246,30 +290,46 @@ def main(argv=None):
                              f'iterations per run, this call {iters}')
         for name, r in prev['methods'].items():
             if 'same_run_as' not in r:
+                if 'seed' not in r and 'seeds' not in r:  # files written before --seeds
+                    r = dict(r, seed=prev.get('seeds', [a.seed])[0])
                 results[name] = r
                 done[keys[name]] = name
         print(f'[benchmark] --resume: {sorted(results)} from {stem}.json')
+    seeds = a.seeds or [a.seed]
+    if len(set(seeds)) != len(seeds):
+        raise SystemExit(f'[benchmark] --seeds: each seed once, got {seeds}')
     for i, (name, config, options) in enumerate(runs):
         key = keys[name]
-        if key in done and done[key] == name:
+        if key in done and done[key] == name and _seeds_done(results[name]) >= set(seeds):
             continue
-        if key in done:
+        if key in done and done[key] != name:
             results[name] = dict(results[done[key]], name=name, same_run_as=done[key])
             print(f'[benchmark] {i + 1}/{len(runs)} {name}: same run as {done[key]}', flush=True)
             continue
-        print(f'[benchmark] {i + 1}/{len(runs)} {name}: {config} {options or ""} '
-              f'({iters} iterations; {time.time() - t0:.0f}s elapsed)', flush=True)
-        cmd = [sys.executable, osp.abspath(__file__), '--run-one',
-               json.dumps([name, config, options]), '--iters', str(iters), '--data-root',
-               a.data_root, '--work-dir', osp.join(a.work_dir, name), '--seed', str(a.seed)]
-        proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
-        lines = [ln for ln in proc.stdout.splitlines() if ln.startswith('BENCHMARK_RESULT ')]
-        if proc.returncode != 0 or not lines:
-            sys.stderr.write(proc.stdout[-4000:] + proc.stderr[-4000:])
-            raise SystemExit(f'[benchmark] run {name} failed (exit {proc.returncode})')
-        results[name] = json.loads(lines[-1][len('BENCHMARK_RESULT '):])
+        per_seed = [r for r in (results[name].get('seeds', [results[name]]) if name in results
+                                else []) if r.get('seed') in seeds]
+        for seed in seeds:
+            if seed in {r['seed'] for r in per_seed}:
+                continue
+            print(f'[benchmark] {i + 1}/{len(runs)} {name} (seed {seed}): {config} '
+                  f'{options or ""} ({iters} iterations; {time.time() - t0:.0f}s elapsed)',
+                  flush=True)
+            wd = osp.join(a.work_dir, name) if len(seeds) == 1 else \
+                osp.join(a.work_dir, name, f'seed{seed}')
+            cmd = [sys.executable, osp.abspath(__file__), '--run-one',
+                   json.dumps([name, config, options]), '--iters', str(iters), '--data-root',
+                   a.data_root, '--work-dir', wd, '--seed', str(seed),
+                   '--val-every', str(a.val_every)] + (['--resume'] if a.resume else [])
+            proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
+            lines = [ln for ln in proc.stdout.splitlines() if ln.startswith('BENCHMARK_RESULT ')]
+            if proc.returncode != 0 or not lines:
+                sys.stderr.write(proc.stdout[-4000:] + proc.stderr[-4000:])
+                raise SystemExit(f'[benchmark] run {name} (seed {seed}) failed '
+                                 f'(exit {proc.returncode})')
+            per_seed.append(dict(json.loads(lines[-1][len('BENCHMARK_RESULT '):]), seed=seed))
+            results[name] = per_seed[0] if len(seeds) == 1 else _over_seeds(per_seed)
+            _write(stem, a, argv, results, iters, t0, partial=True)
         done[key] = name
-        _write(stem, a, argv, results, iters, t0, partial=True)
     if not a.only or a.resume:  # the aliases of runs trained under another name
         for name, key in keys.items():
             if name not in results and key in done:
@@ -281,6 +341,34 @@ def main(argv=None):
     return 0
 
 
+# the figures a multi-seed method reports as mean and sample standard deviation
+SEED_METRICS = ('mAP_0.25', 'mAP_0.50', 'depth_rmse', 'depth_absrel', 'depth_rmse_best_constant',
+                'train_s_per_iter', 'test_s_per_scene', 'peak_train_gib', 'peak_test_gib')
+
+
+def _seeds_done(r):
+    return {x.get('seed') for x in r.get('seeds', [r])}
+
+
+def _over_seeds(per_seed):
+    """Per-seed figures (each with ``seed``) -> the method's: the first seed's description,
+    each of ``SEED_METRICS`` the mean over seeds with ``<metric>_std`` (sample standard deviation,
+    ddof 1; 0 for one seed), ``seeds`` the per-seed dicts in seed order. A metric that some seed
+    could not compute (null: nothing predicted) is null in the mean too."""
+    import statistics
+    per_seed = sorted(per_seed, key=lambda r: r['seed'])
+    out = {k: v for k, v in per_seed[0].items() if k not in SEED_METRICS + ('curve', 'seed')}
+    for k in SEED_METRICS:
+        vals = [r.get(k) for r in per_seed]
+        if all(v is None for v in vals) and k not in per_seed[0]:
+            continue
+        ok = None not in vals
+        out[k] = statistics.fmean(vals) if ok else None
+        out[k + '_std'] = (statistics.stdev(vals) if len(vals) > 1 else 0.0) if ok else None
+    out['seeds'] = per_seed
+    return out
+
+
 def _write(stem, a, argv, results, iters, t0, partial):
     """Results so far, atomically: a run stopped half-way still leaves every finished figure."""
     from mvsdet.data_tools.io import atomic_write_bytes
@@ -288,12 +376,30 @@ def _write(stem, a, argv, results, iters, t0, partial):
                command=' '.join([osp.relpath(sys.executable, ROOT) if sys.executable.startswith(
                    ROOT) else 'python', 'tools/benchmark.py'] + (argv or sys.argv[1:])),
                git_rev=_git_rev(), data_root=a.data_root, seconds=time.time() - t0,
-               partial=partial)
+               seeds=a.seeds or [a.seed], partial=partial)
     os.makedirs(a.out_dir, exist_ok=True)
     atomic_write_bytes(stem + '.json', json.dumps(out, indent=1).encode())
     head = (f'# SynthRooms {a.suite} suite' + (' (partial: still running)' if partial else '')
             + f'\n\n`{out["command"]}` at {out["git_rev"]}, {iters} iterations per run\n\n')
     atomic_write_bytes(stem + '.md', (head + _table(results, a.suite) + '\n').encode())
+    curves = {}
+    for n, r in results.items():
+        if 'same_run_as' in r:
+            continue
+        for x in r.get('seeds', [r]):
+            if x.get('curve'):
+                curves[n if 'seeds' not in r else f'{n} (seed {x["seed"]})'] = x['curve']
+    if curves:  # validated every --val-every iterations
+        from mvsdet.visualization import learning_curve_figure
+        # results/synthrooms_curves.{json,png} for the main suite (the README shows them)
+        cstem = osp.join(a.out_dir, ('synthrooms_curves' if a.suite == 'main' else
+                                     f'synthrooms_{a.suite}_curves') + ('_quick' if a.quick else ''))
+        atomic_write_bytes(cstem + '.json', json.dumps(dict(
+            suite=a.suite, iters=iters, val_every=a.val_every, seeds=a.seeds or [a.seed],
+            git_rev=out['git_rev'],
+            curves=curves), indent=1).encode())
+        learning_curve_figure(cstem + '.png', curves,
+                              f'SynthRooms {a.suite} suite: val split during training')
 
 
 if __name__ == '__main__':

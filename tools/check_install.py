@@ -18,12 +18,13 @@ def main():
     import numpy
     import torch
     import mvsdet  # noqa: F401
-    from mmdet3d.registry import DATASETS, METRICS, MODELS, TRANSFORMS
+    from mmdet3d.registry import DATASETS, HOOKS, METRICS, MODELS, TRANSFORMS
     expected = {
         MODELS: getattr(mvsdet, 'EXPECTED_MODELS', []),
         DATASETS: getattr(mvsdet, 'EXPECTED_DATASETS', []),
         TRANSFORMS: getattr(mvsdet, 'EXPECTED_TRANSFORMS', []),
         METRICS: getattr(mvsdet, 'EXPECTED_METRICS', []),
+        HOOKS: getattr(mvsdet, 'EXPECTED_HOOKS', []),
     }
     missing = [f'{reg.name}:{n}' for reg, names in expected.items() for n in names
                if reg.get(n) is None]

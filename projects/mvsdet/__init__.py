@@ -13,3 +13,4 @@ EXPECTED_MODELS = ['MultiViewDataPreprocessor', 'MVSDet', 'MVSNeck', 'PSSWBackpr
                    'MobileNetV2ImageNet', 'GaussianRenderHead', 'NeRFDetBackprojector',
                    'NeRFRenderHead']
 EXPECTED_METRICS = ['DepthMetric', 'MultiViewIndoorMetric']
+EXPECTED_HOOKS = ['LearningCurveHook']

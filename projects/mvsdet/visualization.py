@@ -128,3 +128,49 @@ def depth_figure(path: str, gt: np.ndarray, pred: np.ndarray, title: str = '',
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
+
+
+CURVE_PANELS = (('mAP_0.25', 'mAP@0.25'), ('mAP_0.50', 'mAP@0.5'), ('depth_rmse', 'depth RMSE (m)'))
+
+
+def learning_curve_figure(path: str, curves: dict, title: str = '') -> None:
+    """Validation metrics against the training iteration, one panel per metric.
+
+    curves: ``{label: [{'iter': i, 'mAP_0.25': .., 'mAP_0.50': .., 'depth_rmse': ..}, ...]}``
+    (``LearningCurveHook``'s points; missing or null values are skipped). Written to a temporary
+    file and renamed, so ``path`` is never half-written."""
+    import io
+
+    import matplotlib
+
+    from .data_tools.io import atomic_write_bytes
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    if not curves or any(not isinstance(c, list) or
+                         any(not isinstance(p, dict) or 'iter' not in p for p in c)
+                         for c in curves.values()):
+        raise ValueError("learning_curve_figure: curves must map labels to non-empty lists of "
+                         "{'iter': ..., <metric>: ...} dicts")
+    panels = [(k, name) for k, name in CURVE_PANELS
+              if any(p.get(k) is not None for c in curves.values() for p in c)]
+    if not panels:
+        raise ValueError(f'learning_curve_figure: no point has any of '
+                         f'{[k for k, _ in CURVE_PANELS]}')
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 3.4), dpi=100,
+                             squeeze=False)
+    for ax, (key, name) in zip(axes[0], panels):
+        for label, points in curves.items():
+            xy = sorted((p['iter'], p[key]) for p in points if p.get(key) is not None)
+            if xy:
+                ax.plot(*zip(*xy), marker='o', markersize=3, label=label)
+        ax.set_xlabel('training iteration')
+        ax.set_ylabel(name)
+        ax.set_title(name, fontsize=9)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format='png')
+    plt.close(fig)
+    atomic_write_bytes(path, buf.getvalue())

@@ -4,6 +4,8 @@ import os.path as osp
 import subprocess
 import sys
 
+import pytest
+
 ROOT = osp.dirname(osp.dirname(osp.dirname(osp.abspath(__file__))))
 
 
@@ -12,7 +14,8 @@ def test_main_suite_quick(tmp_path):
     # diagnostic runs, to exercise its loss through the Runner
     names = ['mvsdet', 'nerfdet', 'imvoxelnet', 'mvsdet_gt_depth_supervised']
     r = subprocess.run([sys.executable, osp.join(ROOT, 'tools/benchmark.py'), '--suite', 'main',
-                        '--quick', '--iters', '2', '--out-dir', str(tmp_path), '--only', *names],
+                        '--quick', '--iters', '2', '--val-every', '2', '--out-dir', str(tmp_path),
+                        '--only', *names],
                        capture_output=True, text=True, cwd=ROOT)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     out = json.loads((tmp_path / 'synthrooms_main_quick.json').read_text())
@@ -27,6 +30,12 @@ def test_main_suite_quick(tmp_path):
     assert mv['depth_rmse'] > 0 and mv['depth_rmse_best_constant'] > 0  # only MVSDet has depth
     assert 'depth_rmse' not in out['methods']['imvoxelnet']
     assert (tmp_path / 'synthrooms_main_quick.md').read_text().count('\n|') >= 5
+    # --val-every: one curve per method, also on its own with the picture
+    curves = json.loads((tmp_path / 'synthrooms_curves_quick.json').read_text())['curves']
+    assert set(curves) == set(names)
+    assert all([p['iter'] for p in c] == [2] and 'mAP_0.25' in c[0] for c in curves.values())
+    assert 'depth_rmse' in curves['mvsdet'][0] and 'depth_rmse' not in curves['imvoxelnet'][0]
+    assert (tmp_path / 'synthrooms_curves_quick.png').read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
 
 
 def test_ablation_runs_are_deduplicated_resumed_and_tabled(tmp_path):
@@ -49,3 +58,105 @@ def test_ablation_runs_are_deduplicated_resumed_and_tabled(tmp_path):
     assert {'ps1_sw1', 'M12_gs0', 'k3', 'ours_M12', 'M12_gs1'} <= set(out['methods'])
     md = (tmp_path / 'synthrooms_ablations_quick.md').read_text()
     assert '## Number of planes M' in md and 'Δ train GiB' in md and '(= ps1_sw1)' in md
+
+
+class _Interrupted(Exception):
+    pass
+
+
+def test_resumed_run_ends_with_the_uninterrupted_weights(tiny_split, tmp_path):
+    """A run stopped half-way (one iteration past its iteration-2 checkpoint) and started again
+    with ``resume`` ends with the same weights, and the same learning curve, as one that never
+    stopped: bitwise, on one thread. (On two, the CPU kernels' reduction order varies between
+    runs: two uninterrupted runs differ by 1e-6 in the second iteration's loss and the focal
+    loss grows that to 10 % by the fourth, so only a one-thread run can tell a resume fault from
+    rounding.)"""
+    import torch
+    from mmengine.hooks import Hook
+    from mmdet3d.registry import HOOKS
+    sys.path.insert(0, osp.join(ROOT, 'tools'))
+    import benchmark
+
+    trained = []  # the iterations each run's process trains
+
+    @HOOKS.register_module(force=True)
+    class _StopAfter(Hook):
+        priority = 'LOWEST'  # after the CheckpointHook has written that iteration
+
+        def __init__(self, at=None):
+            self.at = at
+
+        def after_train_iter(self, runner, batch_idx, data_batch=None, outputs=None):
+            trained.append(runner.iter)
+            if runner.iter + 1 == self.at:
+                raise _Interrupted
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        _resume_check(tiny_split, tmp_path, trained, benchmark)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _resume_check(tiny_split, tmp_path, trained, benchmark):
+    import torch
+    root, _ = tiny_split
+    tiny = {f'{s}_dataloader.dataset.ann_file': 'synthrooms_infos_tiny.pkl'
+            for s in ('train', 'val', 'test')}
+    kw = dict(name='mvsdet', config=benchmark.MV, data_root=root, iters=4, seed=0, val_every=2,
+              ckpt_every=2)
+    whole = benchmark.run_one(options=tiny, work_dir=str(tmp_path / 'whole'), **kw)
+    with pytest.raises(_Interrupted):
+        benchmark.run_one(options=dict(tiny, custom_hooks=[dict(type='_StopAfter', at=3)]),
+                          work_dir=str(tmp_path / 'split'), **kw)
+    assert not (tmp_path / 'split' / 'iter_4.pth').exists()
+    assert trained == [0, 1, 2]
+    trained.clear()
+    resumed = benchmark.run_one(options=dict(tiny, custom_hooks=[dict(type='_StopAfter')]),
+                                work_dir=str(tmp_path / 'split'), resume=True, **kw)
+    assert trained == [2, 3]  # continued, not restarted
+    assert resumed['resumed_from_iter'] == 2 and 'resumed_from_iter' not in whole
+
+    def weights(d):
+        return torch.load(tmp_path / d / 'iter_4.pth', map_location='cpu',
+                          weights_only=False)['state_dict']
+    a, b = weights('whole'), weights('split')
+    assert a.keys() == b.keys()
+    assert all(torch.equal(a[k], b[k]) for k in a), [k for k in a if not torch.equal(a[k], b[k])]
+    assert [p['iter'] for p in whole['curve']] == [p['iter'] for p in resumed['curve']] == [2, 4]
+    for p, q in zip(whole['curve'], resumed['curve']):
+        assert p.keys() == q.keys() and 'mAP_0.25' in p and 'depth_rmse' in p
+        assert p == q
+    assert resumed['mAP_0.25'] == whole['mAP_0.25']
+
+
+def test_seeds_are_averaged_and_resumed_per_seed(tmp_path):
+    """--seeds: a method's figures are the means over its seeds with <metric>_std and the
+    per-seed figures; --resume with one more seed trains only that one."""
+    import statistics
+
+    def bench(*seeds, resume=False):
+        r = subprocess.run([sys.executable, osp.join(ROOT, 'tools/benchmark.py'), '--suite',
+                            'main', '--quick', '--iters', '1', '--out-dir', str(tmp_path),
+                            '--only', 'imvoxelnet', '--seeds', *map(str, seeds)]
+                           + (['--resume'] if resume else []),
+                           capture_output=True, text=True, cwd=ROOT)
+        assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+        return r.stdout, json.loads((tmp_path / 'synthrooms_main_quick.json').read_text())
+    _, out = bench(0, 1)
+    m = out['methods']['imvoxelnet']
+    assert out['seeds'] == [0, 1] and [s['seed'] for s in m['seeds']] == [0, 1]
+    for k in ('train_s_per_iter', 'peak_train_gib', 'mAP_0.25'):
+        vals = [s[k] for s in m['seeds']]
+        if None in vals:
+            assert m[k] is None and m[k + '_std'] is None
+        else:
+            assert m[k] == pytest.approx(statistics.fmean(vals))
+            assert m[k + '_std'] == pytest.approx(statistics.stdev(vals))
+    assert m['seeds'][0]['train_s_per_iter'] != m['seeds'][1]['train_s_per_iter']  # two runs
+    stdout, out = bench(0, 1, 2, resume=True)
+    assert '(seed 2)' in stdout and '(seed 0)' not in stdout and '(seed 1)' not in stdout
+    m2 = out['methods']['imvoxelnet']
+    assert [s['seed'] for s in m2['seeds']] == [0, 1, 2]
+    assert m2['seeds'][:2] == m['seeds']
