@@ -104,6 +104,7 @@ def _resume_check(tiny_split, tmp_path, trained, benchmark):
     root, _ = tiny_split
     tiny = {f'{s}_dataloader.dataset.ann_file': 'synthrooms_infos_tiny.pkl'
             for s in ('train', 'val', 'test')}
+    tiny.update({f'{s}_dataloader.dataset.indices': 1 for s in ('val', 'test')})  # one scene
     kw = dict(name='mvsdet', config=benchmark.MV, data_root=root, iters=4, seed=0, val_every=2,
               ckpt_every=2)
     whole = benchmark.run_one(options=tiny, work_dir=str(tmp_path / 'whole'), **kw)
@@ -131,32 +132,45 @@ def _resume_check(tiny_split, tmp_path, trained, benchmark):
     assert resumed['mAP_0.25'] == whole['mAP_0.25']
 
 
-def test_seeds_are_averaged_and_resumed_per_seed(tmp_path):
+def test_seeds_are_averaged_and_resumed_per_seed(tmp_path, monkeypatch):
     """--seeds: a method's figures are the means over its seeds with <metric>_std and the
-    per-seed figures; --resume with one more seed trains only that one."""
+    per-seed figures; --resume with one more seed trains only that one. The suite's bookkeeping
+    alone: each child run is replaced by a figure that depends on its seed (the training itself
+    is what the other tests run)."""
     import statistics
+    import types
+    sys.path.insert(0, osp.join(ROOT, 'tools'))
+    import benchmark
+    calls = []
 
-    def bench(*seeds, resume=False):
-        r = subprocess.run([sys.executable, osp.join(ROOT, 'tools/benchmark.py'), '--suite',
-                            'main', '--quick', '--iters', '1', '--out-dir', str(tmp_path),
-                            '--only', 'imvoxelnet', '--seeds', *map(str, seeds)]
-                           + (['--resume'] if resume else []),
-                           capture_output=True, text=True, cwd=ROOT)
-        assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
-        return r.stdout, json.loads((tmp_path / 'synthrooms_main_quick.json').read_text())
-    _, out = bench(0, 1)
+    def fake_run(cmd, **kw):
+        seed = int(cmd[cmd.index('--seed') + 1])
+        calls.append((seed, cmd[cmd.index('--work-dir') + 1], '--resume' in cmd))
+        r = dict(name='imvoxelnet', iters=1, params=10, train_s_per_iter=1.0 + seed,
+                 peak_train_gib=2.0, **{'mAP_0.25': 0.1 * seed, 'mAP_0.50': None})
+        return types.SimpleNamespace(returncode=0, stdout='BENCHMARK_RESULT ' + json.dumps(r),
+                                     stderr='')
+    monkeypatch.setattr(benchmark.subprocess, 'run', fake_run)
+    monkeypatch.setattr(benchmark, '_ensure_data', lambda *a: None)
+    monkeypatch.setattr(benchmark, '_git_rev', lambda: 'test')
+    args = ['--suite', 'main', '--iters', '1', '--out-dir', str(tmp_path), '--work-dir',
+            str(tmp_path / 'w'), '--only', 'imvoxelnet', '--seeds']
+
+    def result():
+        return json.loads((tmp_path / 'synthrooms_main.json').read_text())
+    benchmark.main(args + ['0', '1'])
+    out = result()
     m = out['methods']['imvoxelnet']
     assert out['seeds'] == [0, 1] and [s['seed'] for s in m['seeds']] == [0, 1]
-    for k in ('train_s_per_iter', 'peak_train_gib', 'mAP_0.25'):
-        vals = [s[k] for s in m['seeds']]
-        if None in vals:
-            assert m[k] is None and m[k + '_std'] is None
-        else:
-            assert m[k] == pytest.approx(statistics.fmean(vals))
-            assert m[k + '_std'] == pytest.approx(statistics.stdev(vals))
-    assert m['seeds'][0]['train_s_per_iter'] != m['seeds'][1]['train_s_per_iter']  # two runs
-    stdout, out = bench(0, 1, 2, resume=True)
-    assert '(seed 2)' in stdout and '(seed 0)' not in stdout and '(seed 1)' not in stdout
-    m2 = out['methods']['imvoxelnet']
-    assert [s['seed'] for s in m2['seeds']] == [0, 1, 2]
-    assert m2['seeds'][:2] == m['seeds']
+    assert [c[1] for c in calls] == [str(tmp_path / 'w' / 'imvoxelnet' / f'seed{i}')
+                                     for i in (0, 1)]
+    assert m['train_s_per_iter'] == 1.5 and m['train_s_per_iter_std'] == pytest.approx(
+        statistics.stdev([1.0, 2.0]))
+    assert m['mAP_0.25'] == pytest.approx(0.05) and m['peak_train_gib_std'] == 0
+    assert m['mAP_0.50'] is None and m['mAP_0.50_std'] is None  # a seed predicted nothing
+    calls.clear()
+    benchmark.main(args + ['0', '1', '2', '--resume'])
+    assert [c[0] for c in calls] == [2] and calls[0][2]  # only the new seed, resumable
+    m2 = result()['methods']['imvoxelnet']
+    assert [s['seed'] for s in m2['seeds']] == [0, 1, 2] and m2['seeds'][:2] == m['seeds']
+    assert m2['train_s_per_iter'] == 2.0

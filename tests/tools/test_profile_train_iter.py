@@ -1,0 +1,39 @@
+"""tools/profile_train_iter.py: the phases and the per-module forward times of a training
+iteration, and a missing split named (in this process: the tool's work is the model's)."""
+import os.path as osp
+import sys
+
+import pytest
+import torch
+
+ROOT = osp.dirname(osp.dirname(osp.dirname(osp.abspath(__file__))))
+
+
+def _tool():
+    sys.path.insert(0, osp.join(ROOT, 'tools'))
+    import profile_train_iter
+    return profile_train_iter
+
+
+def test_profile_reports_phases_and_modules(tiny_split, tmp_path, capsys):
+    import json
+    root, _ = tiny_split
+    threads = torch.get_num_threads()
+    try:
+        assert _tool().main(['--data-root', root, '--batches', '1', '--repeats', '1',
+                             '--threads', '1', '--work-dir', str(tmp_path), '--cfg-options',
+                             'train_dataloader.dataset.ann_file=synthrooms_infos_tiny.pkl']) == 0
+    finally:
+        torch.set_num_threads(threads)
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert out['iters'] == 1 and out['threads'] == 1 and out['total_s'] > 0
+    assert abs(out['total_s'] - out['forward_s'] - out['backward_s'] - out['step_s']) < 1e-9
+    mods = out['forward_modules_s']
+    for name in ('backbone', 'depth_neck', 'backprojector', 'neck_3d', 'bbox_head'):
+        assert mods[name] > 0, name
+    assert abs(sum(mods.values()) - out['forward_s']) < 1e-9
+
+
+def test_profile_names_a_missing_split(tmp_path):
+    with pytest.raises(SystemExit, match='no train split there'):
+        _tool().main(['--data-root', str(tmp_path)])

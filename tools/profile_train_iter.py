@@ -1,0 +1,115 @@
+"""Where one training iteration spends its time: data loading, forward (per top-level module),
+backward and the optimizer step, on fixed batches of the train split.
+
+    python tools/profile_train_iter.py [CONFIG] [--data-root data/synthrooms] [--batches 5]
+        [--repeats 2] [--threads 2] [--work-dir DIR] [--cfg-options k=v ...]
+
+The first batch warms up and is not timed; the others are run ``--repeats`` times (the weights
+move: it is a training step). The render head's loss is called through ``loss``, not
+``forward``, so it is part of "forward rest". Prints a table and, last, one JSON line. Time it on
+a quiet machine: another process on the cores changes every figure.
+"""
+import argparse
+import json
+import os.path as osp
+import sys
+import time
+from collections import defaultdict
+
+ROOT = osp.dirname(osp.dirname(osp.abspath(__file__)))
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument('config', nargs='?', default='configs/mvsdet/mvsdet_tiny_synthrooms.py')
+    p.add_argument('--data-root', default=osp.join(ROOT, 'data/synthrooms'))
+    p.add_argument('--batches', type=int, default=5, help='timed batches (after one warm-up)')
+    p.add_argument('--repeats', type=int, default=2, help='passes over the timed batches')
+    p.add_argument('--threads', type=int, default=2)
+    p.add_argument('--work-dir', default=osp.join(ROOT, 'work_dirs', 'profile'))
+    p.add_argument('--cfg-options', nargs='+', default=[], metavar='KEY=VALUE')
+    a = p.parse_args(argv)
+    if a.batches < 1 or a.repeats < 1 or a.threads < 1:
+        raise SystemExit('[profile] --batches, --repeats and --threads must be >= 1')
+    sys.path.insert(0, ROOT)
+    import mvsdet  # noqa: F401
+    import torch
+    from mmengine.config import Config, DictAction
+    from mmengine.runner import Runner
+    torch.set_num_threads(a.threads)
+    cfg = Config.fromfile(a.config if osp.isabs(a.config) else osp.join(ROOT, a.config))
+    if a.cfg_options:
+        opts = argparse.ArgumentParser()
+        opts.add_argument('--o', nargs='+', action=DictAction)
+        cfg.merge_from_dict(opts.parse_args(['--o', *a.cfg_options]).o)
+    for loader in ('train_dataloader', 'val_dataloader', 'test_dataloader'):
+        cfg[loader].dataset.data_root = a.data_root
+    ann = osp.join(a.data_root, cfg.train_dataloader.dataset.ann_file)
+    if not osp.exists(ann):
+        raise SystemExit(f'[profile] {ann}: no train split there (tools/create_data.py '
+                         'synthrooms, or --data-root)')
+    cfg.work_dir = a.work_dir
+    cfg.randomness = dict(seed=0)
+    cfg.train_cfg = dict(type='IterBasedTrainLoop', max_iters=1, val_interval=2)
+    cfg.param_scheduler = []
+    runner = Runner.from_cfg(cfg)
+    model = runner.model
+    model.init_weights()
+    model.train()
+    ow = runner.build_optim_wrapper(cfg.optim_wrapper)
+    it = iter(runner.build_dataloader(cfg.train_dataloader))
+    t = time.perf_counter()
+    batches = [next(it) for _ in range(a.batches + 1)]
+    data_s = (time.perf_counter() - t) / len(batches)
+
+    module_s = defaultdict(float)
+
+    def timed(name):
+        def pre(m, args):
+            m._t0 = time.perf_counter()
+
+        def post(m, args, out):
+            module_s[name] += time.perf_counter() - m._t0
+        return pre, post
+    for name, child in model.named_children():
+        pre, post = timed(name)
+        child.register_forward_pre_hook(pre)
+        child.register_forward_hook(post)
+    phase_s = defaultdict(float)
+    order = batches[:1] + batches[1:] * a.repeats
+    for k, batch in enumerate(order):
+        if k == 1:  # the warm-up batch is not counted
+            phase_s.clear()
+            module_s.clear()
+        t0 = time.perf_counter()
+        data = model.data_preprocessor(batch, True)
+        losses = model(**data, mode='loss')
+        loss, _ = model.parse_losses(losses)
+        t1 = time.perf_counter()
+        ow.backward(loss)
+        t2 = time.perf_counter()
+        ow.step()
+        ow.zero_grad()
+        t3 = time.perf_counter()
+        phase_s['forward'] += t1 - t0
+        phase_s['backward'] += t2 - t1
+        phase_s['step'] += t3 - t2
+    n = len(order) - 1
+    phases = {k: v / n for k, v in phase_s.items()}
+    modules = {k: v / n for k, v in sorted(module_s.items(), key=lambda kv: -kv[1])}
+    modules['forward rest'] = phases['forward'] - sum(modules.values())
+    total = sum(phases.values())
+    print(f'[profile] {a.config}, {a.threads} threads, {n} timed iterations')
+    print(f'data loading (not in the total) {data_s:.3f} s/iter')
+    for k, v in phases.items():
+        print(f'{k:<10} {v:.3f} s')
+    print(f'{"total":<10} {total:.3f} s/iter')
+    print('forward by module: ' + ', '.join(f'{k} {v:.3f}' for k, v in modules.items()))
+    print(json.dumps(dict(config=a.config, threads=a.threads, iters=n, data_s=data_s,
+                          total_s=total, **{f'{k}_s': v for k, v in phases.items()},
+                          forward_modules_s=modules)))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
