@@ -392,8 +392,8 @@ def _write(stem, a, argv, results, iters, t0, partial):
     if curves:  # validated every --val-every iterations
         from mvsdet.visualization import learning_curve_figure
         # results/synthrooms_curves.{json,png} for the main suite (the README shows them)
-        cstem = osp.join(a.out_dir, ('synthrooms_curves' if a.suite == 'main' else
-                                     f'synthrooms_{a.suite}_curves') + ('_quick' if a.quick else ''))
+        name = 'synthrooms_curves' if a.suite == 'main' else f'synthrooms_{a.suite}_curves'
+        cstem = osp.join(a.out_dir, name + ('_quick' if a.quick else ''))
         atomic_write_bytes(cstem + '.json', json.dumps(dict(
             suite=a.suite, iters=iters, val_every=a.val_every, seeds=a.seeds or [a.seed],
             git_rev=out['git_rev'],

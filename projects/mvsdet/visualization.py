@@ -130,7 +130,8 @@ def depth_figure(path: str, gt: np.ndarray, pred: np.ndarray, title: str = '',
     plt.close(fig)
 
 
-CURVE_PANELS = (('mAP_0.25', 'mAP@0.25'), ('mAP_0.50', 'mAP@0.5'), ('depth_rmse', 'depth RMSE (m)'))
+CURVE_PANELS = (('mAP_0.25', 'mAP@0.25'), ('mAP_0.50', 'mAP@0.5'),
+                ('depth_rmse', 'depth RMSE (m)'))
 
 
 def learning_curve_figure(path: str, curves: dict, title: str = '') -> None:

@@ -199,8 +199,8 @@ def _loss_and_grads(m, batch):
 
 
 def _assert_same_training_step(got, want):
-    """Losses (or outputs) to 1e-5; gradients per tensor relative to its norm (summation orders differ),
-    plus a floor for gradients that are zero in exact arithmetic (a bias before a
+    """Losses (or outputs) to 1e-5; gradients per tensor relative to its norm (summation orders
+    differ), plus a floor for gradients that are zero in exact arithmetic (a bias before a
     shift-invariant BatchNorm or variance) and hold only rounding noise."""
     (got, got_g), (want, want_g) = got, want
     for k in want:

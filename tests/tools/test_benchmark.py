@@ -68,9 +68,9 @@ def test_resumed_run_ends_with_the_uninterrupted_weights(tiny_split, tmp_path):
     """A run stopped half-way (one iteration past its iteration-2 checkpoint) and started again
     with ``resume`` ends with the same weights, and the same learning curve, as one that never
     stopped: bitwise, on one thread. (On two, the CPU kernels' reduction order varies between
-    runs: two uninterrupted runs differ by 1e-6 in the second iteration's loss and the focal
-    loss grows that to 10 % by the fourth, so only a one-thread run can tell a resume fault from
-    rounding.)"""
+    runs: two uninterrupted MVSDet-tiny runs differ by 1e-6 in the second iteration's loss, and
+    the focal loss grows that to 10 % by the fourth, so only a one-thread run can tell a resume
+    fault from rounding.)"""
     import torch
     from mmengine.hooks import Hook
     from mmdet3d.registry import HOOKS
@@ -105,8 +105,10 @@ def _resume_check(tiny_split, tmp_path, trained, benchmark):
     tiny = {f'{s}_dataloader.dataset.ann_file': 'synthrooms_infos_tiny.pkl'
             for s in ('train', 'val', 'test')}
     tiny.update({f'{s}_dataloader.dataset.indices': 1 for s in ('val', 'test')})  # one scene
-    kw = dict(name='mvsdet', config=benchmark.MV, data_root=root, iters=4, seed=0, val_every=2,
-              ckpt_every=2)
+    # ImVoxelNet-tiny: what is resumed (weights, optimizer, scheduler, iteration, data order) is
+    # the same for every model, and it trains 2-3x faster than MVSDet-tiny
+    kw = dict(name='imvoxelnet', config='configs/imvoxelnet/imvoxelnet_tiny_synthrooms.py',
+              data_root=root, iters=4, seed=0, val_every=2, ckpt_every=2)
     whole = benchmark.run_one(options=tiny, work_dir=str(tmp_path / 'whole'), **kw)
     with pytest.raises(_Interrupted):
         benchmark.run_one(options=dict(tiny, custom_hooks=[dict(type='_StopAfter', at=3)]),
@@ -127,7 +129,7 @@ def _resume_check(tiny_split, tmp_path, trained, benchmark):
     assert all(torch.equal(a[k], b[k]) for k in a), [k for k in a if not torch.equal(a[k], b[k])]
     assert [p['iter'] for p in whole['curve']] == [p['iter'] for p in resumed['curve']] == [2, 4]
     for p, q in zip(whole['curve'], resumed['curve']):
-        assert p.keys() == q.keys() and 'mAP_0.25' in p and 'depth_rmse' in p
+        assert p.keys() == q.keys() and 'mAP_0.25' in p and 'mAP_0.50' in p
         assert p == q
     assert resumed['mAP_0.25'] == whole['mAP_0.25']
 
