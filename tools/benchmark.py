@@ -75,6 +75,13 @@ SUITES = {
 }
 
 
+# what a run reports of the test metrics; with the costs, what several seeds average
+ACCURACY_METRICS = ('mAP_0.25', 'mAP_0.50', 'depth_rmse', 'depth_absrel',
+                    'depth_rmse_best_constant')
+SEED_METRICS = ACCURACY_METRICS + ('train_s_per_iter', 'test_s_per_scene', 'peak_train_gib',
+                                   'peak_test_gib')
+
+
 def run_one(name, config, options, data_root, iters, work_dir, seed, resume=False, val_every=0,
             ckpt_every=None):
     """Train + test one config in this process; returns its figures.
@@ -112,7 +119,9 @@ def run_one(name, config, options, data_root, iters, work_dir, seed, resume=Fals
     if resume:
         last = find_latest_checkpoint(work_dir) if osp.isdir(work_dir) else None
         if last:
-            start = int(torch.load(last, map_location='cpu', weights_only=False)['meta']['iter'])
+            # mmap: only the meta is read here; the Runner loads the weights when it resumes
+            start = int(torch.load(last, map_location='cpu', weights_only=False,
+                                   mmap=True)['meta']['iter'])
         cfg.resume = True
     runner = Runner.from_cfg(cfg)
     params = sum(p.numel() for p in runner.model.parameters())
@@ -131,9 +140,7 @@ def run_one(name, config, options, data_root, iters, work_dir, seed, resume=Fals
                train_s_per_iter=train_s / max(1, iters - start), test_s_per_scene=test_s / n_test,
                peak_train_gib=mem_train.gib, peak_test_gib=mem_test.gib,
                peak_train_cuda_gib=mem_train.cuda_gib, peak_test_cuda_gib=mem_test.cuda_gib,
-               **{k: _finite(metrics[k]) for k in ('mAP_0.25', 'mAP_0.50', 'depth_rmse',
-                                                   'depth_absrel', 'depth_rmse_best_constant')
-                  if k in metrics})
+               **{k: _finite(metrics[k]) for k in ACCURACY_METRICS if k in metrics})
     if start:
         out['resumed_from_iter'] = start
     if val_every > 0:
@@ -295,7 +302,7 @@ def main(argv=None):
                 results[name] = r
                 done[keys[name]] = name
         print(f'[benchmark] --resume: {sorted(results)} from {stem}.json')
-    seeds = a.seeds or [a.seed]
+    seeds = a.seeds = a.seeds or [a.seed]
     if len(set(seeds)) != len(seeds):
         raise SystemExit(f'[benchmark] --seeds: each seed once, got {seeds}')
     for i, (name, config, options) in enumerate(runs):
@@ -341,11 +348,6 @@ def main(argv=None):
     return 0
 
 
-# the figures a multi-seed method reports as mean and sample standard deviation
-SEED_METRICS = ('mAP_0.25', 'mAP_0.50', 'depth_rmse', 'depth_absrel', 'depth_rmse_best_constant',
-                'train_s_per_iter', 'test_s_per_scene', 'peak_train_gib', 'peak_test_gib')
-
-
 def _seeds_done(r):
     return {x.get('seed') for x in r.get('seeds', [r])}
 
@@ -376,7 +378,7 @@ def _write(stem, a, argv, results, iters, t0, partial):
                command=' '.join([osp.relpath(sys.executable, ROOT) if sys.executable.startswith(
                    ROOT) else 'python', 'tools/benchmark.py'] + (argv or sys.argv[1:])),
                git_rev=_git_rev(), data_root=a.data_root, seconds=time.time() - t0,
-               seeds=a.seeds or [a.seed], partial=partial)
+               seeds=a.seeds, partial=partial)
     os.makedirs(a.out_dir, exist_ok=True)
     atomic_write_bytes(stem + '.json', json.dumps(out, indent=1).encode())
     head = (f'# SynthRooms {a.suite} suite' + (' (partial: still running)' if partial else '')
@@ -391,11 +393,11 @@ def _write(stem, a, argv, results, iters, t0, partial):
                 curves[n if 'seeds' not in r else f'{n} (seed {x["seed"]})'] = x['curve']
     if curves:  # validated every --val-every iterations
         from mvsdet.visualization import learning_curve_figure
-        # results/synthrooms_curves.{json,png} for the main suite (the README shows them)
+        # results/synthrooms_curves.{json,png} for the main suite (the name issue 13 asks for)
         name = 'synthrooms_curves' if a.suite == 'main' else f'synthrooms_{a.suite}_curves'
         cstem = osp.join(a.out_dir, name + ('_quick' if a.quick else ''))
         atomic_write_bytes(cstem + '.json', json.dumps(dict(
-            suite=a.suite, iters=iters, val_every=a.val_every, seeds=a.seeds or [a.seed],
+            suite=a.suite, iters=iters, val_every=a.val_every, seeds=a.seeds,
             git_rev=out['git_rev'],
             curves=curves), indent=1).encode())
         learning_curve_figure(cstem + '.png', curves,

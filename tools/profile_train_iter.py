@@ -16,6 +16,8 @@ import sys
 import time
 from collections import defaultdict
 
+from mmengine.config import DictAction
+
 ROOT = osp.dirname(osp.dirname(osp.abspath(__file__)))
 
 
@@ -27,21 +29,19 @@ def main(argv=None):
     p.add_argument('--repeats', type=int, default=2, help='passes over the timed batches')
     p.add_argument('--threads', type=int, default=2)
     p.add_argument('--work-dir', default=osp.join(ROOT, 'work_dirs', 'profile'))
-    p.add_argument('--cfg-options', nargs='+', default=[], metavar='KEY=VALUE')
+    p.add_argument('--cfg-options', nargs='+', action=DictAction, metavar='KEY=VALUE')
     a = p.parse_args(argv)
     if a.batches < 1 or a.repeats < 1 or a.threads < 1:
         raise SystemExit('[profile] --batches, --repeats and --threads must be >= 1')
     sys.path.insert(0, ROOT)
     import mvsdet  # noqa: F401
     import torch
-    from mmengine.config import Config, DictAction
+    from mmengine.config import Config
     from mmengine.runner import Runner
     torch.set_num_threads(a.threads)
     cfg = Config.fromfile(a.config if osp.isabs(a.config) else osp.join(ROOT, a.config))
     if a.cfg_options:
-        opts = argparse.ArgumentParser()
-        opts.add_argument('--o', nargs='+', action=DictAction)
-        cfg.merge_from_dict(opts.parse_args(['--o', *a.cfg_options]).o)
+        cfg.merge_from_dict(a.cfg_options)
     for loader in ('train_dataloader', 'val_dataloader', 'test_dataloader'):
         cfg[loader].dataset.data_root = a.data_root
     ann = osp.join(a.data_root, cfg.train_dataloader.dataset.ann_file)
