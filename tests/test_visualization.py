@@ -64,3 +64,16 @@ def test_learning_curve_figure(tmp_path):
     for bad in ({}, {'a': [{'mAP_0.25': 0.1}]}, {'a': [{'iter': 1}]}):
         with pytest.raises(ValueError, match='learning_curve_figure'):
             learning_curve_figure(str(tmp_path / 'x.png'), bad)
+
+
+def test_image_rows_stacks_captioned_rows():
+    from mvsdet.visualization import image_rows
+    tiles = [np.full((20, 30, 3), v, np.uint8) for v in (10, 200)]
+    out = image_rows([('first', tiles), ('second', tiles[::-1])], title='t')
+    strip = 18
+    assert out.shape == (strip + 4 + 2 * (strip + 20), 60, 3)
+    top = strip + 4
+    assert (out[top + strip:top + strip + 20, :30] == 10).all()  # row 1, tile 1
+    second = top + 2 * strip + 20
+    assert (out[second:second + 20, :30] == 200).all()  # row 2 starts with the other tile
+    assert out[top:top + strip].max() > 200 and out[top:top + strip].min() == 40  # caption text

@@ -13,6 +13,9 @@ a handheld loop in a SynthRooms room (realistic overlap), features random. Measu
   (c) NeRF-Det's lifting (mean / variance prior + density MLP);
   (d) the original MVSDet algorithm written for comparison: one dense (C, voxels) volume per view,
       held for all N views, Python loops over views and proposals;
+  (d') with ``--original-src FILE`` (the original repository's projects/NeRF-Det/nerfdet/mvsdet.py,
+      not shipped here): the original's own ``backproject_Weigh`` and its caller's mean over views,
+      run on the same inputs, so (d)'s cost can be told apart from the original code's;
   (e) the whole paper-scale test forward (ResNet-50 + FPN, 100 views of 240 x 320, backbone in view
       chunks) of MVSDet, NeRF-Det and ImVoxelNet, per scene, each in a fresh subprocess.
 
@@ -78,6 +81,43 @@ def dense_original(feats, topk_depth, topk_score, projection, points, delta=0.2)
     return volume.reshape(C, X, Y, Z), (count > 0).reshape(1, X, Y, Z)
 
 
+ORIGINAL_FN = 'backproject_Weigh'
+
+
+def load_original(path: str, name: str = ORIGINAL_FN):
+    """The original repository's lifting function, compiled from its source file alone: only the
+    function's own text is executed (with torch, F and numpy in scope), so the original's other
+    imports (torch_scatter, gs_src, ...) need not be installed."""
+    import ast
+    if not osp.isfile(path):
+        raise FileNotFoundError(f'--original-src {path}: no such file (expected the original '
+                                'MVSDet repository\'s projects/NeRF-Det/nerfdet/mvsdet.py)')
+    with open(path) as f:
+        src = f.read()
+    fns = [n for n in ast.parse(src, path).body if isinstance(n, ast.FunctionDef)
+           and n.name == name]
+    if not fns:
+        raise ValueError(f'--original-src {path}: defines no top-level function {name!r}')
+    scope = dict(torch=torch, F=torch.nn.functional, np=np)
+    exec(compile(ast.Module(body=fns, type_ignores=[]), path, 'exec'), scope)  # noqa: S102
+    return scope[name]
+
+
+def original_code(fn, feats, topk_depth, topk_score, projection, points, voxel_size):
+    """Calls the original's ``backproject_Weigh`` as its detector does (proposals as
+    (N, h*w, 1, k), then the volume summed over views and divided by the valid count).
+    feats (N, C, h, w); topk_depth, topk_score (N, k, h, w); projection (N, 3, 4); points
+    (3, X, Y, Z) -> volume (C, X, Y, Z), valid (1, X, Y, Z)."""
+    N, k = topk_depth.shape[:2]
+    as_rays = lambda t: t.flatten(2).transpose(1, 2).unsqueeze(2)  # noqa: E731
+    volume, valid, _, _ = fn(feats, points, projection[:, :3], as_rays(topk_depth),
+                             list(voxel_size), as_rays(topk_score))
+    volume, valid = volume.sum(0), valid.sum(0)
+    mean = volume / (valid + 1e-8)
+    mean[:, valid[0] == 0] = 0
+    return mean, valid > 0
+
+
 def _row(name, sec, mem, ref=None):
     extra = mem.cuda_extra_gib if mem.cuda_extra_gib is not None else mem.extra_gib
     r = dict(seconds=sec, extra_gb=extra, peak_gb=mem.cuda_gib if mem.cuda_gib is not None
@@ -106,7 +146,9 @@ def lifting(a, device):
                    topk=a.topk, view_chunk=a.view_chunk).to(device)
     nerf = NeRFDetBackprojector(in_channels=C, hidden=64, view_chunk=a.view_chunk).to(device)
     out = {}
-    for N, mode in ((a.test_views, 'test'), (a.train_views, 'train'), (a.train_views, 'test')):
+    original = load_original(a.original_src) if a.original_src else None
+    runs = ((a.test_views, 'test'), (a.train_views, 'train'), (a.train_views, 'test'))
+    for N, mode in runs[:1] if a.only_original else runs:
         torch.manual_seed(0)
         K, c2w, origin = make_cameras(N, image_hw=(4 * h, 4 * w))
         K = geometry.scale_intrinsics(K, w / (4 * w), h / (4 * h)).to(device)
@@ -127,6 +169,14 @@ def lifting(a, device):
                 run = lambda fn: timed(fn, a.repeats, warmup=1, device=device)  # noqa: E731
                 s, m, ref_out = run(lambda: naive(feats, None, None, proj, pts))
                 ref = out[f'{key}_naive'] = _row('(a) naive (ImVoxelNet)', s, m)
+                if a.only_original:
+                    s, m, orig = run(lambda: dense_original(feats, depth, score, proj, pts))
+                    out[f'{key}_original'] = _row('(d) original dense per-view volume', s, m, ref)
+                    s, m, code = run(lambda: original_code(original, feats, depth, score, proj,
+                                                           pts, points_args[1]))
+                    out[f'{key}_original_code'] = _row("(d') the original's own code", s, m, ref)
+                    out[f'{key}_original_code_agreement'] = _agreement(code, orig)
+                    continue
                 s, m, ours = run(lambda: pssw(feats, depth, score, proj, pts))
                 out[f'{key}_pssw'] = _row('(b) PSSWBackprojector', s, m, ref)
                 s, m, _ = run(lambda: neck(feats, K, c2w))
@@ -142,6 +192,12 @@ def lifting(a, device):
                     err = (orig[0] - ours[0]).abs().max().item()
                     out[f'{key}_original_max_abs_diff'] = err
                     print(f'  (d) and (b) volumes agree to {err:.2e}', flush=True)
+                    if original is not None:
+                        s, m, code = run(lambda: original_code(original, feats, depth, score,
+                                                               proj, pts, points_args[1]))
+                        out[f'{key}_original_code'] = _row("(d') the original's own code", s, m,
+                                                           ref)
+                        out[f'{key}_original_code_agreement'] = _agreement(code, orig)
             continue
         feats.requires_grad_(True)
         neck.train()
@@ -170,6 +226,19 @@ def lifting(a, device):
         s, m, _ = run(train_step(nerf))
         out[f'{key}_nerfdet'] = _row('(c) NeRF-Det lifting', s, m, ref)
     return out
+
+
+def _agreement(code, ours):
+    """How far (d') is from (d): the original keeps, per voxel, the largest score of the
+    proposals within the window, (d) the nearest proposal's score, so they differ where two
+    proposals of a pixel both lie within +-delta of a voxel."""
+    (vc, mc), (vo, mo) = code, ours
+    same = (vc - vo).abs().amax(0) <= 1e-5 * vo.abs().amax().clamp(min=1)
+    r = dict(valid_agree=float((mc == mo).float().mean()),
+             voxels_equal=float(same.float().mean()))
+    print(f"  (d') vs (d): valid masks agree on {100 * r['valid_agree']:.2f} % of the voxels, "
+          f"features equal on {100 * r['voxels_equal']:.2f} %", flush=True)
+    return r
 
 
 MODELS_E = (('mvsdet', 'configs/mvsdet/mvsdet_r50_scannet.py'),
@@ -243,10 +312,16 @@ def main(argv=None):
     p.add_argument('--skip-model', action='store_true', help='skip (e), the whole-model forward')
     p.add_argument('--skip-original', action='store_true', help='skip (d)')
     p.add_argument('--only-model', action='store_true', help='only (e) (no summary of (a)-(d))')
+    p.add_argument('--original-src', help="the original repository's "
+                   'projects/NeRF-Det/nerfdet/mvsdet.py: adds (d\'), its own lifting code')
+    p.add_argument('--only-original', action='store_true',
+                   help="only (a), (d) and (d') at the test views (needs --original-src)")
     p.add_argument('--model-one', help=argparse.SUPPRESS)  # child process of (e)
     p.add_argument('--quick', action='store_true', help='small sizes (CI smoke test)')
     p.add_argument('--out', help='also write the JSON here')
     a = p.parse_args(argv)
+    if a.only_original and not a.original_src:
+        p.error('--only-original needs --original-src')
     if a.quick:
         a.train_views, a.test_views, a.channels, a.feat = 6, 10, 16, (15, 20)
         a.n_voxels, a.repeats = (10, 10, 4), 1
@@ -278,6 +353,16 @@ def main(argv=None):
         print(json.dumps(res))
         return 0
     res['lifting'] = lifting(a, device)
+    if a.only_original:
+        from benchmark import _git_rev
+        res.update(git_rev=_git_rev(), command='python tools/benchmark_lifting.py ' + ' '.join(
+            argv if argv is not None else sys.argv[1:]))
+        if a.out:
+            from mvsdet.data_tools.io import atomic_write_bytes
+            os.makedirs(osp.dirname(osp.abspath(a.out)), exist_ok=True)
+            atomic_write_bytes(a.out, json.dumps(res, indent=1).encode())
+        print(json.dumps(res))
+        return 0
     if not a.skip_model:
         print(f'[lifting] (e) whole test forward, {a.test_views} views', flush=True)
         res['model'] = whole_model(a, device)
@@ -297,6 +382,9 @@ def main(argv=None):
     if not a.skip_original:
         summary.update(original_100views_seconds=L[f'{T}_original']['seconds'],
                        original_100views_extra_gb=L[f'{T}_original']['extra_gb'])
+        if f'{T}_original_code' in L:
+            summary.update(original_code_100views_seconds=L[f'{T}_original_code']['seconds'],
+                           original_code_100views_extra_gb=L[f'{T}_original_code']['extra_gb'])
     if 'model' in res:
         summary.update(model_100views_peak_gb=res['model']['mvsdet']['peak_gb'],
                        model_100views_seconds=res['model']['mvsdet']['seconds_per_scene'],

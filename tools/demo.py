@@ -1,7 +1,10 @@
 """`make demo`: the project's main job on the embedded SynthRooms benchmark, end to end.
 
 Generates a small SynthRooms train/val split (reused when present), checks it (statistics, the
-multi-view depth consistency of its depth maps, pictures of its GT boxes), trains MVSDet-tiny
+multi-view depth consistency of its depth maps, pictures of its GT boxes). Then the released
+checkpoints in checkpoints/ (those present): the MVSDet-tiny release is evaluated on that val
+split (seed 2; the releases were trained on the seed-1 train split) and its detections drawn, and
+every release present predicts the same val scene side by side in one picture. Then it trains MVSDet-tiny
 (configs/mvsdet/mvsdet_tiny_synthrooms.py) for a short CPU budget with mmengine's Runner,
 evaluates it with MultiViewIndoorMetric (mmdet3d's IndoorMetric, means over the classes in the GT) and our DepthMetric, prints the measured table and
 writes prediction pictures. Every number printed is computed in this run.
@@ -54,6 +57,11 @@ def main(argv=None):
     p.add_argument('--val-scenes', type=int, default=10)
     p.add_argument('--views', type=int, default=20)
     p.add_argument('--epochs', type=int, default=5, help='training epochs over the train split')
+    p.add_argument('--skip-train', action='store_true',
+                   help='only the released checkpoints: no short training run')
+    p.add_argument('--checkpoints', default=osp.join(ROOT, 'checkpoints'),
+                   help='the folder of the released checkpoints')
+    p.add_argument('--score-thr', type=float, default=0.2, help='boxes drawn above this score')
     a = p.parse_args(argv)
     import cv2
     import mvsdet  # noqa: F401
@@ -121,6 +129,40 @@ def main(argv=None):
                    cams=x['cam2world'][:, :3, 3].numpy(),
                    title=f'{s.metainfo["scene_id"]}: GT boxes and depth points')
     print(f'\n[demo] pictures: {views_png} (GT boxes on 4 views, depth below), {bev_png}')
+    sys.path.insert(0, osp.dirname(osp.abspath(__file__)))
+    from visualize import build, compare_scene, visualize_scene
+    scene0 = val.get_data_info(0)['scene_id']
+    released = [(name, cfg_path, osp.join(a.checkpoints, fname))
+                for name, cfg_path, fname in RELEASES
+                if osp.isfile(osp.join(a.checkpoints, fname))]
+    missing = [fname for _, _, fname in RELEASES if not osp.isfile(osp.join(a.checkpoints, fname))]
+    if missing:
+        print(f'\n[demo] not in {a.checkpoints}: {", ".join(missing)}')
+    if released and released[0][0] == RELEASES[0][0]:
+        name, cfg_path, path = released[0]
+        t = time.time()
+        m = test_checkpoint(cfg_path, path, data, osp.join(a.out, 'work_dir_release'))
+        print(f'\n[demo] released {name} ({osp.relpath(path, ROOT)}) on this SynthRooms val '
+              f'split ({len(val)} scenes, measured now in {time.time() - t:.0f}s)')
+        print('  | mAP@0.25 | mAP@0.5 | depth RMSE (m) | constant-depth RMSE (m) |')
+        print('  | --- | --- | --- | --- |')
+        print(f'  | {m["mAP_0.25"]:.4f} | {m["mAP_0.50"]:.4f} | {m["depth_rmse"]:.3f} '
+              f'| {m["depth_rmse_best_constant"]:.3f} |')
+        model, ds = build(cfg_path, path, {'test_dataloader.dataset.data_root': data})
+        paths = visualize_scene(model, ds, scene0, osp.join(a.out, 'released'),
+                                score_thr=a.score_thr)
+        print('[demo] its pictures: ' + ', '.join(paths))
+    if released:
+        models = {}
+        for name, cfg_path, path in released:
+            models[name] = build(cfg_path, path, {'test_dataloader.dataset.data_root': data})
+        png = osp.join(a.out, f'{scene0}_compare.png')
+        counts = compare_scene(models, scene0, png, score_thr=a.score_thr)
+        print(f'[demo] the releases side by side on {scene0}: {png} (boxes above '
+              f'{a.score_thr}: ' + ', '.join(f'{k} {v}' for k, v in counts.items()) + ')')
+    if a.skip_train:
+        print(f'[demo] --skip-train: no training run; done in {time.time() - t0:.0f}s')
+        return 0
     metrics, timing, ckpt = train_and_test(data, osp.join(a.out, 'work_dir'), a.epochs)
     print('\n[demo] MVSDet-tiny on SynthRooms val (measured in this run)')
     per_iter = timing['train_s'] / timing['iters']
@@ -134,16 +176,32 @@ def main(argv=None):
           f'| {m["depth_rmse_best_constant"]:.3f} | {m["depth_absrel"]:.3f} '
           f'| {timing["test_s"] / len(val):.2f} |')
     print('  (a short CPU schedule, Gaussian render branch on; see the README results)')
-    sys.path.insert(0, osp.dirname(osp.abspath(__file__)))
-    from visualize import build, visualize_scene
     model, ds = build(TINY, ckpt, {'test_dataloader.dataset.data_root': data})
-    paths = visualize_scene(model, ds, val.get_data_info(0)['scene_id'], a.out, score_thr=0.2)
+    paths = visualize_scene(model, ds, scene0, a.out, score_thr=a.score_thr)
     print('[demo] prediction pictures: ' + ', '.join(paths))
     print(f'[demo] done in {time.time() - t0:.0f}s')
     return 0
 
 
 TINY = osp.join(ROOT, 'configs/mvsdet/mvsdet_tiny_synthrooms.py')
+# the released checkpoints (README, "Released checkpoints"): name, config, file in checkpoints/
+RELEASES = (('MVSDet-tiny', TINY, 'mvsdet_tiny_synthrooms.pth'),
+            ('ImVoxelNet-tiny', osp.join(ROOT, 'configs/imvoxelnet/imvoxelnet_tiny_synthrooms.py'),
+             'imvoxelnet_tiny_synthrooms.pth'),
+            ('NeRF-Det-tiny', osp.join(ROOT, 'configs/nerfdet/nerfdet_tiny_synthrooms.py'),
+             'nerfdet_tiny_synthrooms.pth'))
+
+
+def test_checkpoint(config, checkpoint, data, work_dir):
+    """mmengine's Runner.test of ``checkpoint`` on the val split in ``data`` -> its metrics."""
+    from mmengine.config import Config
+    from mmengine.runner import Runner
+    cfg = Config.fromfile(config)
+    for loader in ('train_dataloader', 'val_dataloader', 'test_dataloader'):
+        cfg[loader].dataset.data_root = data
+    cfg.load_from = checkpoint
+    cfg.work_dir = work_dir
+    return Runner.from_cfg(cfg).test()
 
 
 def train_and_test(data, work_dir, epochs):

@@ -29,12 +29,10 @@ def build(config, checkpoint, cfg_options=None):
     return model, ds
 
 
-def visualize_scene(model, ds, scene_id, out_dir, score_thr=0.3, n_views=4):
-    """Writes <scene>_views.png, <scene>_bev.png and <scene>_depth.png; returns their paths."""
-    import cv2
+def predict_scene(model, ds, scene_id, score_thr):
+    """-> (the dataset item, the predicted sample, dict of numpy arrays: p_corners (n, 8, 3),
+    p_labels, p_scores of the predictions above ``score_thr``, g_corners, g_labels of the GT)."""
     from mmengine.dataset import pseudo_collate
-    from mvsdet import geometry
-    from mvsdet.visualization import birds_eye_view, depth_error, depth_figure, draw_boxes
     ids = [ds.get_data_info(i)['scene_id'] for i in range(len(ds))]
     if scene_id not in ids:
         raise KeyError(f'scene {scene_id!r} is not in {ds.ann_file} (it has {ids[:5]}...)')
@@ -42,23 +40,61 @@ def visualize_scene(model, ds, scene_id, out_dir, score_thr=0.3, n_views=4):
     batch = model.data_preprocessor(pseudo_collate([item]), False)
     with torch.no_grad():
         sample = model(**batch, mode='predict')[0]
-    x = item['inputs']
-    classes = ds.metainfo['classes']
     pred = sample.pred_instances_3d
     keep = pred.scores_3d > score_thr
-    p_corners = pred.bboxes_3d.corners[keep].numpy()
-    p_labels, p_scores = pred.labels_3d[keep].numpy(), pred.scores_3d[keep].numpy()
     gt = sample.eval_ann_info
-    g_corners = gt['gt_bboxes_3d'].corners.numpy()
-    g_labels = gt['gt_labels_3d']
-    os.makedirs(out_dir, exist_ok=True)
+    boxes = dict(p_corners=pred.bboxes_3d.corners[keep].numpy(),
+                 p_labels=pred.labels_3d[keep].numpy(), p_scores=pred.scores_3d[keep].numpy(),
+                 g_corners=gt['gt_bboxes_3d'].corners.numpy(), g_labels=gt['gt_labels_3d'])
+    return item, sample, boxes
+
+
+def _view_tiles(x, b, classes, views):
+    """GT (thin) and predicted (thick, with scores) boxes on the given view indices."""
+    from mvsdet.visualization import draw_boxes
     tiles = []
-    for v in np.linspace(0, len(x['imgs']) - 1, n_views).astype(int):
+    for v in views:
         img = x['imgs'][v].permute(1, 2, 0).numpy()
         K, P = x['cam2img'][v].numpy(), x['cam2world'][v].numpy()
-        img = draw_boxes(img, g_corners, K, P, g_labels, classes, thickness=1)
-        img = draw_boxes(img, p_corners, K, P, p_labels, classes, p_scores, thickness=2)
+        img = draw_boxes(img, b['g_corners'], K, P, b['g_labels'], classes, thickness=1)
+        img = draw_boxes(img, b['p_corners'], K, P, b['p_labels'], classes, b['p_scores'],
+                         thickness=2)
         tiles.append(img)
+    return tiles
+
+
+def compare_scene(models, scene_id, path, score_thr=0.3, n_views=3):
+    """One picture, one row per model: its predictions (thick, class and score) and the GT
+    (thin) on the same ``n_views`` views of ``scene_id``. models: {name: (model, dataset)}.
+    -> {name: number of boxes drawn}."""
+    import cv2
+    from mvsdet.visualization import image_rows
+    rows, counts = [], {}
+    for name, (model, ds) in models.items():
+        item, _, b = predict_scene(model, ds, scene_id, score_thr)
+        x = item['inputs']
+        views = np.linspace(0, len(x['imgs']) - 1, n_views).astype(int)
+        rows.append((f'{name}: {len(b["p_labels"])} boxes > {score_thr}',
+                     _view_tiles(x, b, ds.metainfo['classes'], views)))
+        counts[name] = len(b['p_labels'])
+    img = image_rows(rows, f'{scene_id}: predictions (thick, class and score) and GT (thin)')
+    os.makedirs(osp.dirname(osp.abspath(path)), exist_ok=True)
+    cv2.imwrite(path, img[..., ::-1])
+    return counts
+
+
+def visualize_scene(model, ds, scene_id, out_dir, score_thr=0.3, n_views=4):
+    """Writes <scene>_views.png, <scene>_bev.png and <scene>_depth.png; returns their paths."""
+    import cv2
+    from mvsdet import geometry
+    from mvsdet.visualization import birds_eye_view, depth_error, depth_figure
+    item, sample, b = predict_scene(model, ds, scene_id, score_thr)
+    x = item['inputs']
+    classes = ds.metainfo['classes']
+    p_corners, p_labels = b['p_corners'], b['p_labels']
+    g_corners, g_labels = b['g_corners'], b['g_labels']
+    os.makedirs(out_dir, exist_ok=True)
+    tiles = _view_tiles(x, b, classes, np.linspace(0, len(x['imgs']) - 1, n_views).astype(int))
     views = osp.join(out_dir, f'{scene_id}_views.png')
     cv2.imwrite(views, np.concatenate(tiles, 1)[..., ::-1])
     pts = geometry.depth_to_points(x['depths'][:, ::4, ::4],

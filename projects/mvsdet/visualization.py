@@ -175,3 +175,25 @@ def learning_curve_figure(path: str, curves: dict, title: str = '') -> None:
     fig.savefig(buf, format='png')
     plt.close(fig)
     atomic_write_bytes(path, buf.getvalue())
+
+
+def image_rows(rows, title: str = '') -> np.ndarray:
+    """Rows of equally sized RGB tiles under a title, each row captioned on a strip above it.
+
+    rows: [(caption, [(H, W, 3) uint8, ...]), ...] (same tile size and count per row)
+    -> (H_total, W_total, 3) uint8 RGB.
+    """
+    strip, white = 18, (255, 255, 255)
+    width = sum(t.shape[1] for t in rows[0][1])
+    parts = []
+    if title:
+        head = np.zeros((strip + 4, width, 3), np.uint8)
+        cv2.putText(head, title, (4, strip - 2), cv2.FONT_HERSHEY_SIMPLEX, 0.45, white, 1,
+                    cv2.LINE_AA)
+        parts.append(head)
+    for caption, tiles in rows:
+        bar = np.full((strip, width, 3), 40, np.uint8)
+        cv2.putText(bar, caption, (4, strip - 5), cv2.FONT_HERSHEY_SIMPLEX, 0.42, white, 1,
+                    cv2.LINE_AA)
+        parts += [bar, np.concatenate(tiles, 1)]
+    return np.concatenate(parts, 0)

@@ -26,3 +26,41 @@ def test_train_resume_and_test(tmp_path):
     assert '[1][4/8]' in out and '[1][1/8]' not in out  # continues at iteration 4
     out = _run('test.py', CFG, osp.join(wd, 'iter_6.pth'), '--work-dir', str(tmp_path / 't'))
     assert 'mse:' in out
+
+
+def test_published_checkpoint_tests_as_the_original(tmp_path):
+    """tools/publish_checkpoint.py: the release drops the optimizer state, adds the config, the
+    commit and the scores to its meta, prints its real sha256, and tools/test.py scores it as the
+    training checkpoint."""
+    import hashlib
+    import json
+    import re
+
+    import torch
+    wd = str(tmp_path / 'wd')
+    _run('train.py', CFG, '--work-dir', wd, '--cfg-options', 'train_cfg.max_iters=3')
+    src, dst = osp.join(wd, 'iter_3.pth'), str(tmp_path / 'release' / 'toy.pth')
+    scores = tmp_path / 'scores.json'
+    scores.write_text(json.dumps({'mse': 1.5}))
+    out = _run('publish_checkpoint.py', src, dst, '--config', CFG, '--scores', str(scores))
+    res = json.loads(out.strip().splitlines()[-1])
+    with open(dst, 'rb') as f:
+        data = f.read()
+    assert res['sha256'] == hashlib.sha256(data).hexdigest() and res['bytes'] == len(data)
+    rel, full = torch.load(dst, weights_only=False), torch.load(src, weights_only=False)
+    assert 'optimizer' in full and set(rel) == {'meta', 'state_dict'}
+    assert rel['meta']['scores'] == {'mse': 1.5} and rel['meta']['source_iter'] == 3
+    assert rel['meta']['config'] == open(CFG).read()
+    for k, v in full['state_dict'].items():
+        assert torch.equal(rel['state_dict'][k], v), k
+
+    def mse(ckpt):
+        text = _run('test.py', CFG, ckpt, '--work-dir', str(tmp_path / 't'))
+        return re.findall(r'mse: ([0-9.e+-]+)', text)[-1]
+    assert mse(dst) == mse(src)
+    env = dict(os.environ, PYTHONPATH=ROOT)
+    r = subprocess.run([sys.executable, osp.join(ROOT, 'tools', 'publish_checkpoint.py'), src,
+                        str(tmp_path / 'big.pth'), '--config', CFG, '--max-mb', '1e-6'],
+                       capture_output=True, text=True, cwd=ROOT, env=env)
+    assert r.returncode == 2 and 'above --max-mb' in r.stderr
+    assert not osp.exists(tmp_path / 'big.pth')

@@ -74,3 +74,17 @@ def check_checkpoint_fits(model: torch.nn.Module, ckpt: dict, path: str, flag: s
     hint = f'; pass {allow_flag} to load the parts that fit on purpose' if allow_flag else ''
     raise ValueError(f'{flag} {path} does not fit the model of this config: '
                      + '; '.join(parts) + hint)
+
+
+def release_checkpoint(ckpt: dict, drop_training_only: bool = True, **meta) -> dict:
+    """The part of a training checkpoint a release needs: the weights (``module.`` prefixes of a
+    wrapped model removed; training-only modules dropped when ``drop_training_only``) and the
+    ``meta`` (mmengine's, plus ``meta``'s keys: config text, commit, scores, ...). The optimizer,
+    scheduler and message-hub states are left out, so ``tools/test.py`` loads the result as it
+    is but a run cannot resume from it. ckpt: as :func:`read_checkpoint` returns it."""
+    state = {}
+    for k, v in ckpt['state_dict'].items():
+        k = k[len('module.'):] if k.startswith('module.') else k
+        if not (drop_training_only and k.startswith(TRAINING_ONLY_PREFIXES)):
+            state[k] = v
+    return dict(meta=dict(ckpt.get('meta') or {}, **meta), state_dict=state)
