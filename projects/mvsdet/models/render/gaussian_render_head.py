@@ -119,8 +119,7 @@ class GaussianRenderHead(BaseModule):
                  normalize_alpha: bool = True, min_coverage: float = 0.5,
                  uncovered: str = 'ignore',
                  photometric: str = 'l1_ssim', ssim_weight: float = 0.15,
-                 loss_scales=(1, 2, 4, 8), render_scales=(1,),
-                 smoothness_weight: float = 0.1,
+                 loss_scales=(1, 2, 4, 8), smoothness_weight: float = 0.1,
                  smooth_views: str = 'all', backend: str = 'auto',
                  tile_size: int = 8, max_per_tile: int = 4096, init_cfg=None):
         super().__init__(init_cfg)
@@ -148,9 +147,6 @@ class GaussianRenderHead(BaseModule):
             raise ValueError('GaussianRenderHead: need 0 <= ssim_weight <= 1 and loss_scales a '
                              f'non-empty list of positive integers, got {ssim_weight}, '
                              f'{loss_scales}')
-        if not render_scales or any(not isinstance(k, int) or k < 1 for k in render_scales):
-            raise ValueError('GaussianRenderHead: render_scales must be a non-empty list of '
-                             f'positive integers, got {render_scales}')
         if not 0 < init_opacity < 1 or not 0 <= min_coverage < 1:
             raise ValueError('GaussianRenderHead: need 0 < init_opacity < 1 and '
                              f'0 <= min_coverage < 1, got {init_opacity}, {min_coverage}')
@@ -164,7 +160,6 @@ class GaussianRenderHead(BaseModule):
         self.uncovered = uncovered
         self.photometric, self.ssim_weight = photometric, ssim_weight
         self.loss_scales = tuple(loss_scales)
-        self.render_scales = tuple(render_scales)
         self.smoothness_weight = smoothness_weight
         self.smooth_views = smooth_views
         self.backend, self.tile_size, self.max_per_tile = backend, tile_size, max_per_tile
@@ -225,7 +220,7 @@ class GaussianRenderHead(BaseModule):
             img = img / acc.clamp(min=1e-4)[..., None]
         return img, acc
 
-    def target_loss(self, img, acc, target, loss_scales=None):
+    def target_loss(self, img, acc, target):
         """img (H, W, 3), acc (H, W) from :meth:`render`, target (3, H, W) -> scalar loss.
 
         With ``normalize_alpha`` only covered pixels (accumulated opacity >= ``min_coverage``)
@@ -240,9 +235,8 @@ class GaussianRenderHead(BaseModule):
         mask = (acc.detach() >= self.min_coverage)[None, None].float() if self.normalize_alpha \
             else torch.ones_like(acc)[None, None]
         penalty = self.normalize_alpha and self.uncovered == 'penalty'
-        loss_scales = self.loss_scales if loss_scales is None else loss_scales
         total = 0
-        for s in loss_scales:
+        for s in self.loss_scales:
             if s > 1:
                 # masked average pooling: uncovered pixels do not darken the coarse levels
                 mp = F.avg_pool2d(mask, s, ceil_mode=True)
@@ -266,7 +260,7 @@ class GaussianRenderHead(BaseModule):
             else:
                 level = photometric_loss(p.clamp(0, 1), t, m, self.ssim_weight)
             total = total + level
-        return total / len(loss_scales)
+        return total / len(self.loss_scales)
 
     def loss(self, scenes: List[dict], batch_inputs: dict, lifting=None) -> dict:
         """scenes: per scene dict(feats (N, C, h, w), depth_out (MVSNeck output), K (N, 3, 3) at
@@ -302,21 +296,7 @@ class GaussianRenderHead(BaseModule):
                                    sc['depth_out']['prob'][src], rgb[src], sc['K'][src], P[src])
                 H, W = tgt.shape[-2:]
                 img, acc = self.render(g, Pt, Kt, H, W)
-                level = [self.target_loss(img, acc, tgt[t])]
-                for s in self.render_scales:
-                    if s == 1:
-                        continue
-                    # a coarser target with s-times wider splats: a splat misplaced by a few
-                    # fine pixels still overlaps its true place there, so the gradient sees it
-                    Hs, Ws = max(1, round(H / s)), max(1, round(W / s))
-                    Ks = geometry.scale_intrinsics(Kt, Ws / W, Hs / H)
-                    img_s, acc_s = self.render(dict(g, scales=g['scales'] * s), Pt, Ks, Hs, Ws)
-                    tgt_s = F.interpolate(tgt[t][None], size=(Hs, Ws), mode='area')[0]
-                    pool = tuple(k for k in self.loss_scales
-                                 if k * s <= max(self.loss_scales) and min(Hs, Ws) // k >= 2)
-                    level.append(self.target_loss(img_s, acc_s, tgt_s, pool or (1,)))
-                losses.append(sum(level) / len(self.render_scales) if 1 in self.render_scales
-                              else sum(level[1:]) / len(level[1:]))
+                losses.append(self.target_loss(img, acc, tgt[t]))
                 with torch.no_grad():
                     m = acc >= self.min_coverage if self.normalize_alpha else \
                         torch.ones_like(acc, dtype=torch.bool)
