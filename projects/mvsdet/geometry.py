@@ -175,7 +175,8 @@ def plane_sweep_grid(K_ref: torch.Tensor, K_src: torch.Tensor, ref2src: torch.Te
     """
     V, S = K_src.shape[:2]
     q = pixel_grid(h, w, K_ref.dtype, K_ref.device)  # (3, P)
-    rays = torch.linalg.solve(K_ref, q.unsqueeze(0).expand(V, -1, -1))  # (V, 3, P), z = 1
+    # the 3x3 inverse times the pixels: a batched solve with P right-hand sides costs ~10x more
+    rays = torch.linalg.inv(K_ref) @ q  # (V, 3, P), z = 1
     if depths.dim() == 1:
         d = depths.view(1, -1, 1).expand(V, -1, h * w)
     else:

@@ -168,8 +168,8 @@ class MVSNeck(BaseModule):
         # features cancels catastrophically where their mean dwarfs their spread (ReLU features
         # of an untrained net: mean 0.26, spread 1e-3, relative error ~1e-2 in float32)
         x = f[ref].unsqueeze(2)  # (V, C, 1, h, w)
-        total = f.new_zeros(V, C, M, h, w)
-        total_sq = f.new_zeros(V, C, M, h, w)
+        # the first source's deviations start the sums (no zero-filled buffers to add them to)
+        total = total_sq = None
         count = torch.ones(V, 1, M, h, w, dtype=f.dtype, device=f.device)
         if S:
             ref2src = geometry.invert_rigid(cam2world[neighbors]) @ cam2world[ref][:, None]
@@ -183,15 +183,20 @@ class MVSNeck(BaseModule):
                 m = inside[:, s].unsqueeze(1).to(f.dtype)
                 if inplace:  # m is 0 / 1, so (dev m)^2 = dev^2 m
                     warped.sub_(x).mul_(m)
-                    total.add_(warped)
-                    total_sq.addcmul_(warped, warped)
+                    if total is None:
+                        total, total_sq = warped, warped * warped
+                    else:
+                        total.add_(warped)
+                        total_sq.addcmul_(warped, warped)
                     count.add_(m)
                 else:
                     dev = (warped - x) * m
-                    total = total + dev
-                    total_sq = total_sq + dev * dev
+                    total = dev if total is None else total + dev
+                    total_sq = dev * dev if total_sq is None else total_sq + dev * dev
                     count = count + m
                 del warped
+        if total is None:
+            total, total_sq = f.new_zeros(V, C, M, h, w), f.new_zeros(V, C, M, h, w)
         unseen = (count < 1.5).to(f.dtype)  # only the reference sample
         dof = (count - 1).clamp(min=1)
         if inplace:
@@ -290,7 +295,17 @@ class MVSNeck(BaseModule):
                 del pcost
             elif self.matching_prior:
                 c = self.normalized_cost(cost, f[ref])
-            x = torch.cat([cost, vis, c[:, None]] if use_image else [cost, vis], 1)
+            # the regulariser's input written once, in its memory layout (a cat and then a
+            # layout change would copy the (V, C, M, h, w) cost twice)
+            parts = [cost, vis, c[:, None]] if use_image else [cost, vis]
+            x = torch.empty((cost.shape[0], sum(t.shape[1] for t in parts)) + cost.shape[2:],
+                            dtype=cost.dtype, device=cost.device,
+                            memory_format=self.regularizer.memory_format)
+            c0 = 0
+            for t in parts:
+                x[:, c0:c0 + t.shape[1]] = t
+                c0 += t.shape[1]
+            del parts, cost, vis
             if self.with_cp and self.training:
                 reg = checkpoint(self.regularizer, x, use_reentrant=False)
             else:
