@@ -20,7 +20,7 @@ test: setup
 	$(PY) -m pytest tests -q -p no:cacheprovider
 
 demo: setup
-	$(PY) tools/demo.py
+	$(PY) tools/demo.py $(DEMO_ARGS)
 
 clean-venv:
 	rm -rf $(VENV)
