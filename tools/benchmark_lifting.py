@@ -108,7 +108,6 @@ def original_code(fn, feats, topk_depth, topk_score, projection, points, voxel_s
     (N, h*w, 1, k), then the volume summed over views and divided by the valid count).
     feats (N, C, h, w); topk_depth, topk_score (N, k, h, w); projection (N, 3, 4); points
     (3, X, Y, Z) -> volume (C, X, Y, Z), valid (1, X, Y, Z)."""
-    N, k = topk_depth.shape[:2]
     as_rays = lambda t: t.flatten(2).transpose(1, 2).unsqueeze(2)  # noqa: E731
     volume, valid, _, _ = fn(feats, points, projection[:, :3], as_rays(topk_depth),
                              list(voxel_size), as_rays(topk_score))
@@ -170,12 +169,8 @@ def lifting(a, device):
                 s, m, ref_out = run(lambda: naive(feats, None, None, proj, pts))
                 ref = out[f'{key}_naive'] = _row('(a) naive (ImVoxelNet)', s, m)
                 if a.only_original:
-                    s, m, orig = run(lambda: dense_original(feats, depth, score, proj, pts))
-                    out[f'{key}_original'] = _row('(d) original dense per-view volume', s, m, ref)
-                    s, m, code = run(lambda: original_code(original, feats, depth, score, proj,
-                                                           pts, points_args[1]))
-                    out[f'{key}_original_code'] = _row("(d') the original's own code", s, m, ref)
-                    out[f'{key}_original_code_agreement'] = _agreement(code, orig)
+                    originals(out, key, run, ref, original, feats, depth, score, proj, pts,
+                              points_args[1])
                     continue
                 s, m, ours = run(lambda: pssw(feats, depth, score, proj, pts))
                 out[f'{key}_pssw'] = _row('(b) PSSWBackprojector', s, m, ref)
@@ -187,17 +182,8 @@ def lifting(a, device):
                 s, m, _ = run(lambda: nerf(feats, None, None, proj, pts))
                 out[f'{key}_nerfdet'] = _row('(c) NeRF-Det lifting', s, m, ref)
                 if not a.skip_original:
-                    s, m, orig = run(lambda: dense_original(feats, depth, score, proj, pts))
-                    out[f'{key}_original'] = _row('(d) original dense per-view volume', s, m, ref)
-                    err = (orig[0] - ours[0]).abs().max().item()
-                    out[f'{key}_original_max_abs_diff'] = err
-                    print(f'  (d) and (b) volumes agree to {err:.2e}', flush=True)
-                    if original is not None:
-                        s, m, code = run(lambda: original_code(original, feats, depth, score,
-                                                               proj, pts, points_args[1]))
-                        out[f'{key}_original_code'] = _row("(d') the original's own code", s, m,
-                                                           ref)
-                        out[f'{key}_original_code_agreement'] = _agreement(code, orig)
+                    originals(out, key, run, ref, original, feats, depth, score, proj, pts,
+                              points_args[1], ours=ours)
             continue
         feats.requires_grad_(True)
         neck.train()
@@ -226,6 +212,23 @@ def lifting(a, device):
         s, m, _ = run(train_step(nerf))
         out[f'{key}_nerfdet'] = _row('(c) NeRF-Det lifting', s, m, ref)
     return out
+
+
+def originals(out, key, run, ref, original, feats, depth, score, proj, pts, voxel_size,
+              ours=None):
+    """(d), checked against PSSW's volume ``ours`` when given, and (d') when ``original`` (the
+    original's function) is given: rows into ``out`` under ``key``."""
+    s, m, orig = run(lambda: dense_original(feats, depth, score, proj, pts))
+    out[f'{key}_original'] = _row('(d) original dense per-view volume', s, m, ref)
+    if ours is not None:
+        err = (orig[0] - ours[0]).abs().max().item()
+        out[f'{key}_original_max_abs_diff'] = err
+        print(f'  (d) and (b) volumes agree to {err:.2e}', flush=True)
+    if original is not None:
+        s, m, code = run(lambda: original_code(original, feats, depth, score, proj, pts,
+                                               voxel_size))
+        out[f'{key}_original_code'] = _row("(d') the original's own code", s, m, ref)
+        out[f'{key}_original_code_agreement'] = _agreement(code, orig)
 
 
 def _agreement(code, ours):

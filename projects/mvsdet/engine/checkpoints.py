@@ -82,9 +82,6 @@ def release_checkpoint(ckpt: dict, drop_training_only: bool = True, **meta) -> d
     ``meta`` (mmengine's, plus ``meta``'s keys: config text, commit, scores, ...). The optimizer,
     scheduler and message-hub states are left out, so ``tools/test.py`` loads the result as it
     is but a run cannot resume from it. ckpt: as :func:`read_checkpoint` returns it."""
-    state = {}
-    for k, v in ckpt['state_dict'].items():
-        k = k[len('module.'):] if k.startswith('module.') else k
-        if not (drop_training_only and k.startswith(TRAINING_ONLY_PREFIXES)):
-            state[k] = v
+    state = {k: ckpt['state_dict'][orig] for k, orig in _strip(ckpt['state_dict']).items()
+             if not (drop_training_only and k.startswith(TRAINING_ONLY_PREFIXES))}
     return dict(meta=dict(ckpt.get('meta') or {}, **meta), state_dict=state)
