@@ -19,8 +19,16 @@ stopped half-way and started again with ``--resume`` keeps its finished runs and
 interrupted one from its last checkpoint, ending with the weights of an uninterrupted run
 (tests/tools/test_benchmark.py). ``--seeds`` trains each run once per seed and reports means,
 ``<metric>_std`` and the per-seed figures.
+
+    python tools/benchmark.py --suite main --iters 3000 --score-test synthrooms_infos_test.pkl
+
+``--score-test ANN_FILE`` trains nothing: it scores the final checkpoint of every finished run of
+the suite's JSON (``--only`` some) with ``tools/test.py`` on another split of ``--data-root`` (a
+test split never used for a choice) and records the figures under each run's (and seed's)
+``test``, beside the val figures the run reported.
 """
 import argparse
+import glob
 import json
 import os
 import os.path as osp
@@ -172,6 +180,132 @@ def _git_rev():
         return None
 
 
+def _cfg_option(key, value):
+    """One ``--cfg-options`` word for tools/test.py: mmengine's DictAction reads None, booleans,
+    numbers and flat lists back as they were."""
+    flat = (bool, int, float, str)
+    if value is None or isinstance(value, flat):
+        return f'{key}={value}'
+    if isinstance(value, (list, tuple)) and all(isinstance(v, flat) for v in value):
+        return f'{key}=[{",".join(map(str, value))}]'
+    raise SystemExit(f'[benchmark] --score-test: the run option {key}={value!r} cannot be '
+                     'passed to tools/test.py; expected None, a bool, a number, a string or a '
+                     'flat list')
+
+
+def score_test(config, options, data_root, checkpoint, ann_file, work_dir):
+    """``tools/test.py`` on ``checkpoint`` (a run of ``config`` with ``options``), its test loader
+    reading ``ann_file`` in ``data_root`` -> ``{'ann_file', 'command', 'git_rev', <metric>...}``
+    (the ``ACCURACY_METRICS`` it reports), read from the JSON that mmengine's logger writes in
+    ``work_dir`` (emptied first, so the one JSON there is this call's)."""
+    import shutil
+    if osp.isdir(work_dir):
+        shutil.rmtree(work_dir)
+    cmd = [sys.executable, osp.join(ROOT, 'tools/test.py'), osp.join(ROOT, config), checkpoint,
+           '--work-dir', work_dir, '--cfg-options',
+           f'test_dataloader.dataset.data_root={data_root}',
+           f'test_dataloader.dataset.ann_file={ann_file}',
+           *[_cfg_option(k, v) for k, v in options.items()]]
+    proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
+    found = sorted(glob.glob(osp.join(work_dir, '*', '*.json')))
+    if proc.returncode != 0 or not found:
+        sys.stderr.write(proc.stdout[-4000:] + proc.stderr[-4000:])
+        raise SystemExit(f'[benchmark] --score-test: tools/test.py on {checkpoint} failed '
+                         f'(exit {proc.returncode}; metrics JSON in {work_dir}: {found})')
+    with open(found[-1]) as f:
+        metrics = json.load(f)
+    rel = [osp.relpath(c, ROOT) if osp.isabs(c) and c.startswith(ROOT) else c for c in cmd]
+    return dict(ann_file=ann_file, command=' '.join(['python'] + rel[1:]), git_rev=_git_rev(),
+                **{k: _finite(metrics[k]) for k in ACCURACY_METRICS if k in metrics})
+
+
+def _final_checkpoint(work_root, name, seed, iters):
+    """The run's last checkpoint under ``--work-dir`` (``<name>/`` for a single-seed call,
+    ``<name>/seed<s>/`` for several), checked against the seed its meta records."""
+    import torch
+    cands = [osp.join(work_root, name, f'seed{seed}', f'iter_{iters}.pth'),
+             osp.join(work_root, name, f'iter_{iters}.pth')]
+    for c in cands:
+        if osp.isfile(c):
+            meta = torch.load(c, map_location='cpu', weights_only=False, mmap=True).get('meta')
+            if (meta or {}).get('seed') == seed:
+                return c
+    raise SystemExit(f'[benchmark] --score-test: no final checkpoint of {name} (seed {seed}, '
+                     f'{iters} iterations) in {cands}: expected the iter_{iters}.pth of the run '
+                     f'trained with this --work-dir, its meta seed {seed}')
+
+
+def _mean_test(per_seed):
+    """The per-seed ``test`` figures -> their means with ``<metric>_std`` (as ``_over_seeds``)."""
+    import statistics
+    tests = [x['test'] for x in per_seed]
+    out = dict(ann_file=tests[0]['ann_file'])
+    for k in ACCURACY_METRICS:
+        vals = [t.get(k) for t in tests]
+        if k in tests[0]:
+            ok = None not in vals
+            out[k] = statistics.fmean(vals) if ok else None
+            out[k + '_std'] = (statistics.stdev(vals) if len(vals) > 1 else 0.0) if ok else None
+    return out
+
+
+def _score_test_suite(a, argv, stem, iters):
+    """``--score-test``: the final checkpoints of the suite JSON's finished runs on another split;
+    the JSON keeps its training command and revision, each scored run (and seed) gains ``test``."""
+    if not osp.exists(stem + '.json'):
+        raise SystemExit(f'[benchmark] --score-test: {stem}.json not found: train the suite '
+                         'first (the same --out-dir and --iters)')
+    with open(stem + '.json') as f:
+        out = json.load(f)
+    if out.get('iters') != iters:
+        raise SystemExit(f'[benchmark] --score-test: {stem}.json has {out.get("iters")} '
+                         f'iterations per run, this call {iters}')
+    results = out['methods']
+    missing = [n for n in a.only or () if n not in results]
+    if missing:
+        raise SystemExit(f'[benchmark] --score-test: no finished run {missing} in {stem}.json')
+    for name in a.only or list(results):
+        r = results[name]
+        if 'same_run_as' in r:
+            continue
+        per_seed = r.get('seeds', [r])
+        for x in per_seed:
+            ckpt = _final_checkpoint(a.work_dir, name, x['seed'], iters)
+            print(f'[benchmark] --score-test {a.score_test}: {name} (seed {x["seed"]}) {ckpt}',
+                  flush=True)
+            x['test'] = score_test(x['config'], x['options'], a.data_root, ckpt, a.score_test,
+                                   osp.join(a.work_dir, 'score_test', name, f'seed{x["seed"]}'))
+        if 'seeds' in r:
+            r['test'] = _mean_test(per_seed)
+    for name, r in list(results.items()):  # aliases follow the run they are
+        if 'same_run_as' in r and r['same_run_as'] in results:
+            results[name] = dict(results[r['same_run_as']], name=name,
+                                 same_run_as=r['same_run_as'])
+    from mvsdet.data_tools.io import atomic_write_bytes
+    atomic_write_bytes(stem + '.json', json.dumps(out, indent=1).encode())
+    _write_md(stem, a.suite, out, iters)
+    print(_test_table(results))
+    return 0
+
+
+def _test_table(results):
+    """Markdown: the ``--score-test`` figures beside the val ones."""
+    lines = ['| run | split | mAP@0.25 | mAP@0.5 | depth RMSE (m) | constant-depth RMSE (m) |',
+             '| --- | --- | --- | --- | --- | --- |']
+    for name, r in results.items():
+        if 'test' not in r:
+            continue
+        for split, x in (('test: ' + r['test']['ann_file'], r['test']), ('val', r)):
+            cells = []
+            for key, fmt in (('mAP_0.25', '{:.4f}'), ('mAP_0.50', '{:.4f}'),
+                             ('depth_rmse', '{:.3f}'), ('depth_rmse_best_constant', '{:.3f}')):
+                v, sd = x.get(key), x.get(key + '_std')
+                cells.append('-' if v is None else fmt.format(v) + (
+                    '' if sd is None or 'seeds' not in r else ' ± ' + fmt.format(sd)))
+            lines.append(f'| {name} | {split} | ' + ' | '.join(cells) + ' |')
+    return '\n'.join(lines)
+
+
 def _ensure_data(data_root, quick):
     from mvsdet.data_tools.synthrooms import create_split
     if quick:
@@ -263,6 +397,10 @@ def main(argv=None):
                    help='score the val split every N iterations: learning curves in the suite '
                    'JSON and in results/synthrooms_curves.{json,png} (main; other suites: '
                    'synthrooms_<suite>_curves.*) (0: only at the end)')
+    p.add_argument('--score-test', metavar='ANN_FILE',
+                   help='train nothing: score the final checkpoints of the finished runs in the '
+                   "suite's JSON (--only some) with tools/test.py on this annotation file of "
+                   '--data-root (a test split) and record them under each run\'s "test"')
     p.add_argument('--run-one', help=argparse.SUPPRESS)
     a = p.parse_args(argv)
     if a.run_one:  # child process: one run, JSON on the last line of stdout
@@ -272,6 +410,13 @@ def main(argv=None):
         print('BENCHMARK_RESULT ' + json.dumps(r))
         return 0
     iters = a.iters or (4 if a.quick else {'main': 600, 'ablations': 200, 'gaussian': 200}[a.suite])
+    if a.score_test:
+        if a.quick:
+            p.error('--score-test: not with --quick (a quick suite keeps no checkpoints)')
+        if not osp.isfile(osp.join(a.data_root, a.score_test)):
+            p.error(f'--score-test {a.score_test}: no such annotation file in --data-root '
+                    f'{a.data_root} (generate the split with tools/create_data.py)')
+        return _score_test_suite(a, argv, osp.join(a.out_dir, f'synthrooms_{a.suite}'), iters)
     tmp = None
     if a.quick:
         tmp = tempfile.mkdtemp(prefix='mvsdet-bench-')
@@ -359,7 +504,8 @@ def _over_seeds(per_seed):
     could not compute (null: nothing predicted) is null in the mean too."""
     import statistics
     per_seed = sorted(per_seed, key=lambda r: r['seed'])
-    out = {k: v for k, v in per_seed[0].items() if k not in SEED_METRICS + ('curve', 'seed')}
+    out = {k: v for k, v in per_seed[0].items()
+           if k not in SEED_METRICS + ('curve', 'seed', 'test')}
     for k in SEED_METRICS:
         vals = [r.get(k) for r in per_seed]
         if all(v is None for v in vals) and k not in per_seed[0]:
@@ -369,6 +515,18 @@ def _over_seeds(per_seed):
         out[k + '_std'] = (statistics.stdev(vals) if len(vals) > 1 else 0.0) if ok else None
     out['seeds'] = per_seed
     return out
+
+
+def _write_md(stem, suite, out, iters):
+    from mvsdet.data_tools.io import atomic_write_bytes
+    results = out['methods']
+    head = (f'# SynthRooms {suite} suite' + (' (partial: still running)' if out['partial'] else '')
+            + f'\n\n`{out["command"]}` at {out["git_rev"]}, {iters} iterations per run\n\n')
+    tail = ''
+    if any('test' in r for r in results.values()):
+        tail = ('\n\n## Final checkpoints on the test split (`--score-test`), val beside\n\n'
+                + _test_table(results))
+    atomic_write_bytes(stem + '.md', (head + _table(results, suite) + tail + '\n').encode())
 
 
 def _write(stem, a, argv, results, iters, t0, partial):
@@ -381,9 +539,7 @@ def _write(stem, a, argv, results, iters, t0, partial):
                seeds=a.seeds, partial=partial)
     os.makedirs(a.out_dir, exist_ok=True)
     atomic_write_bytes(stem + '.json', json.dumps(out, indent=1).encode())
-    head = (f'# SynthRooms {a.suite} suite' + (' (partial: still running)' if partial else '')
-            + f'\n\n`{out["command"]}` at {out["git_rev"]}, {iters} iterations per run\n\n')
-    atomic_write_bytes(stem + '.md', (head + _table(results, a.suite) + '\n').encode())
+    _write_md(stem, a.suite, out, iters)
     curves = {}
     for n, r in results.items():
         if 'same_run_as' in r:

@@ -176,3 +176,46 @@ def test_seeds_are_averaged_and_resumed_per_seed(tmp_path, monkeypatch):
     m2 = result()['methods']['imvoxelnet']
     assert [s['seed'] for s in m2['seeds']] == [0, 1, 2] and m2['seeds'][:2] == m['seeds']
     assert m2['train_s_per_iter'] == 2.0
+
+
+def test_score_test_gives_the_runs_own_figures_on_its_split(tiny_split, tmp_path):
+    """--score-test: tools/test.py, in its own process, on a finished run's final checkpoint
+    file, scores the split the run tested on as the run itself did (its depth RMSE, a continuous
+    function of every weight, to rounding), and the suite JSON gains the run's ``test`` figures
+    while keeping its training command; a run without its checkpoint is an error naming it."""
+    root, _ = tiny_split
+    sys.path.insert(0, osp.join(ROOT, 'tools'))
+    import benchmark
+    tiny = {f'{s}_dataloader.dataset.ann_file': 'synthrooms_infos_tiny.pkl'
+            for s in ('train', 'val', 'test')}
+    tiny['test_dataloader.dataset.indices'] = 1
+    work, out_dir = tmp_path / 'work', tmp_path / 'out'
+    r = benchmark.run_one('mvsdet', benchmark.MV, tiny, root, 2, str(work / 'mvsdet'), seed=0,
+                          ckpt_every=2)
+    out_dir.mkdir()
+    suite = dict(suite='main', methods={'mvsdet': dict(r, seed=0)}, iters=2, command='train it',
+                 git_rev='trained-at', seeds=[0], partial=True)
+    (out_dir / 'synthrooms_main.json').write_text(json.dumps(suite))
+    args = ['--suite', 'main', '--iters', '2', '--data-root', root, '--work-dir', str(work),
+            '--out-dir', str(out_dir), '--score-test', 'synthrooms_infos_tiny.pkl']
+    assert benchmark.main(args) == 0
+    out = json.loads((out_dir / 'synthrooms_main.json').read_text())
+    assert out['command'] == 'train it' and out['git_rev'] == 'trained-at'
+    t = out['methods']['mvsdet']['test']
+    assert t['ann_file'] == 'synthrooms_infos_tiny.pkl' and 'tools/test.py' in t['command']
+    assert r['depth_rmse'] > 0 and t['depth_rmse'] == pytest.approx(r['depth_rmse'], rel=1e-3)
+    assert t['depth_rmse_best_constant'] == pytest.approx(r['depth_rmse_best_constant'],
+                                                          rel=1e-6)
+    for k in ('mAP_0.25', 'mAP_0.50'):
+        assert (t[k] is None) == (r[k] is None) and (t[k] is None or abs(t[k] - r[k]) < 0.01)
+    md = (out_dir / 'synthrooms_main.md').read_text()
+    assert '--score-test' in md and '| mvsdet | test: synthrooms_infos_tiny.pkl |' in md
+    with pytest.raises(SystemExit, match='no final checkpoint of mvsdet'):
+        benchmark.main(args[:7] + [str(tmp_path / 'elsewhere')] + args[8:])
+    with pytest.raises(SystemExit, match=r"no finished run \['nerfdet'\]"):
+        benchmark.main(args + ['--only', 'nerfdet'])
+    # over seeds: the means and sample deviations of the per-seed test figures
+    m = benchmark._mean_test([{'test': {'ann_file': 'a', 'mAP_0.25': 0.1, 'mAP_0.50': None}},
+                              {'test': {'ann_file': 'a', 'mAP_0.25': 0.3, 'mAP_0.50': 0.2}}])
+    assert m['mAP_0.25'] == pytest.approx(0.2) and m['mAP_0.25_std'] == pytest.approx(0.02 ** 0.5)
+    assert m['mAP_0.50'] is None and m['mAP_0.50_std'] is None and m['ann_file'] == 'a'
