@@ -237,29 +237,17 @@ def _final_checkpoint(work_root, name, seed, iters):
 
 def _mean_test(per_seed):
     """The per-seed ``test`` figures -> their means with ``<metric>_std`` (as ``_over_seeds``)."""
-    import statistics
     tests = [x['test'] for x in per_seed]
-    out = dict(ann_file=tests[0]['ann_file'])
-    for k in ACCURACY_METRICS:
-        vals = [t.get(k) for t in tests]
-        if k in tests[0]:
-            ok = None not in vals
-            out[k] = statistics.fmean(vals) if ok else None
-            out[k + '_std'] = (statistics.stdev(vals) if len(vals) > 1 else 0.0) if ok else None
-    return out
+    return dict(ann_file=tests[0]['ann_file'], **_means(tests, ACCURACY_METRICS))
 
 
-def _score_test_suite(a, argv, stem, iters):
+def _score_test_suite(a, stem, iters):
     """``--score-test``: the final checkpoints of the suite JSON's finished runs on another split;
     the JSON keeps its training command and revision, each scored run (and seed) gains ``test``."""
     if not osp.exists(stem + '.json'):
         raise SystemExit(f'[benchmark] --score-test: {stem}.json not found: train the suite '
                          'first (the same --out-dir and --iters)')
-    with open(stem + '.json') as f:
-        out = json.load(f)
-    if out.get('iters') != iters:
-        raise SystemExit(f'[benchmark] --score-test: {stem}.json has {out.get("iters")} '
-                         f'iterations per run, this call {iters}')
+    out = _read_suite(stem, iters, '--score-test')
     results = out['methods']
     missing = [n for n in a.only or () if n not in results]
     if missing:
@@ -416,7 +404,7 @@ def main(argv=None):
         if not osp.isfile(osp.join(a.data_root, a.score_test)):
             p.error(f'--score-test {a.score_test}: no such annotation file in --data-root '
                     f'{a.data_root} (generate the split with tools/create_data.py)')
-        return _score_test_suite(a, argv, osp.join(a.out_dir, f'synthrooms_{a.suite}'), iters)
+        return _score_test_suite(a, osp.join(a.out_dir, f'synthrooms_{a.suite}'), iters)
     tmp = None
     if a.quick:
         tmp = tempfile.mkdtemp(prefix='mvsdet-bench-')
@@ -435,11 +423,7 @@ def main(argv=None):
     t0 = time.time()
     stem = osp.join(a.out_dir, f'synthrooms_{a.suite}' + ('_quick' if a.quick else ''))
     if a.resume and osp.exists(stem + '.json'):
-        with open(stem + '.json') as f:
-            prev = json.load(f)
-        if prev.get('iters') != iters:
-            raise SystemExit(f'[benchmark] --resume: {stem}.json has {prev.get("iters")} '
-                             f'iterations per run, this call {iters}')
+        prev = _read_suite(stem, iters, '--resume')
         for name, r in prev['methods'].items():
             if 'same_run_as' not in r:
                 if 'seed' not in r and 'seeds' not in r:  # files written before --seeds
@@ -493,6 +477,16 @@ def main(argv=None):
     return 0
 
 
+def _read_suite(stem, iters, flag):
+    """The suite JSON ``stem``.json, refused when its runs have another iteration count."""
+    with open(stem + '.json') as f:
+        out = json.load(f)
+    if out.get('iters') != iters:
+        raise SystemExit(f'[benchmark] {flag}: {stem}.json has {out.get("iters")} '
+                         f'iterations per run, this call {iters}')
+    return out
+
+
 def _seeds_done(r):
     return {x.get('seed') for x in r.get('seeds', [r])}
 
@@ -502,18 +496,26 @@ def _over_seeds(per_seed):
     each of ``SEED_METRICS`` the mean over seeds with ``<metric>_std`` (sample standard deviation,
     ddof 1; 0 for one seed), ``seeds`` the per-seed dicts in seed order. A metric that some seed
     could not compute (null: nothing predicted) is null in the mean too."""
-    import statistics
     per_seed = sorted(per_seed, key=lambda r: r['seed'])
     out = {k: v for k, v in per_seed[0].items()
            if k not in SEED_METRICS + ('curve', 'seed', 'test')}
-    for k in SEED_METRICS:
-        vals = [r.get(k) for r in per_seed]
-        if all(v is None for v in vals) and k not in per_seed[0]:
+    out.update(_means(per_seed, SEED_METRICS))
+    out['seeds'] = per_seed
+    return out
+
+
+def _means(dicts, keys):
+    """``{k: mean, k_std: sample std (ddof 1; 0 for one)}`` over ``dicts`` for each of ``keys``
+    that some dict has; null (both) where any dict lacks the figure or holds null."""
+    import statistics
+    out = {}
+    for k in keys:
+        vals = [d.get(k) for d in dicts]
+        if all(v is None for v in vals) and k not in dicts[0]:
             continue
         ok = None not in vals
         out[k] = statistics.fmean(vals) if ok else None
         out[k + '_std'] = (statistics.stdev(vals) if len(vals) > 1 else 0.0) if ok else None
-    out['seeds'] = per_seed
     return out
 
 
