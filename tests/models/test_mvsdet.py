@@ -246,10 +246,15 @@ def test_chunking_and_checkpointing_change_nothing(tiny_split):
 
 
 def test_channels_last_backbone_changes_nothing(tiny_split, monkeypatch):
-    """The backbone runs channels-last (oneDNN's CPU convolutions are faster on it): the 2D
-    features and all their gradients equal the default layout's up to float rounding. BatchNorm
-    on its running statistics: in training mode its batch statistics are reduced in another
-    order, which random-init channels of tiny variance blow up to ~1e-3 (pretrained: 6e-5)."""
+    """The backbone runs channels-last (oneDNN's CPU convolutions are faster on it) and computes
+    the same thing as the default layout. In float64 the 2D features and every gradient agree to
+    1e-9 of their norms (rounding there is ~1e-15; a layout bug is O(1)), so the float32 results
+    can differ by rounding alone; their features agree to 1e-5. Float32 gradients are not compared
+    per tensor: channels-last BatchNorm sums a bias gradient over the N*H*W positions in a
+    sequential order, and on the near-cancelling sums of a random-init net that measured up to
+    0.4 % of the tensor's norm on one machine (the default layout's pairwise sums: 3e-7 against
+    float64), which no tolerance fixed in advance bounds on every CPU. BatchNorm runs on its
+    running statistics (eval) so both layouts see the same normalisation."""
     from mvsdet.models.mvsdet import MVSDet
     root, _ = tiny_split
     fast = _build_tiny()
@@ -257,16 +262,24 @@ def test_channels_last_backbone_changes_nothing(tiny_split, monkeypatch):
     imgs = _batch(root, fast, test_mode=False)['inputs']['imgs'][0]
     probe = torch.randn(fast.extract_2d(imgs).shape, generator=torch.Generator().manual_seed(2))
 
-    def features_and_grads():
-        m = _build_tiny().eval()
-        f, s0 = m.extract_2d(imgs, with_stage0=True)
+    def features_and_grads(dtype):
+        m = _build_tiny().eval().to(dtype)
+        f, s0 = m.extract_2d(imgs.to(dtype), with_stage0=True)
         assert f.is_contiguous(memory_format=m.memory_format_2d)
-        (f * probe).sum().backward()
+        (f * probe.to(dtype)).sum().backward()
         return ({'fpn': f.detach(), 'stage0': s0},
                 {n: p.grad for n, p in m.named_parameters() if p.grad is not None})
-    got = features_and_grads()
+    got64, got32 = features_and_grads(torch.float64), features_and_grads(torch.float32)
     monkeypatch.setattr(MVSDet, 'memory_format_2d', torch.contiguous_format)
-    _assert_same_training_step(got, features_and_grads())
+    want64, want32 = features_and_grads(torch.float64), features_and_grads(torch.float32)
+    for k in want32[0]:
+        torch.testing.assert_close(got32[0][k], want32[0][k], rtol=1e-5, atol=1e-5, msg=k)
+    (f, g), (wf, wg) = got64, want64
+    assert g.keys() == wg.keys() and len(g) > 100
+    bad = {k: ((a - b).norm() / b.norm()).item()
+           for k, a, b in [(k, f[k], wf[k]) for k in wf] + [(k, g[k], wg[k]) for k in wg]
+           if (a - b).norm() > 1e-9 * b.norm() + 1e-300}
+    assert not bad, sorted(bad.items(), key=lambda kv: -kv[1])[:5]
 
 
 @pytest.mark.parametrize('detach', [False, True])
