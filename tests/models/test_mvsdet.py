@@ -207,9 +207,14 @@ def _assert_same_training_step(got, want):
         torch.testing.assert_close(got[k], want[k], rtol=1e-5, atol=1e-6, msg=k)
     assert got_g.keys() == want_g.keys()
     scale = max(g.norm().item() for g in want_g.values())
-    bad = {k: ((got_g[k] - want_g[k]).norm() / want_g[k].norm().clamp(min=1e-12)).item()
-           for k in want_g
-           if (got_g[k] - want_g[k]).norm() > 1e-3 * want_g[k].norm() + 1e-6 * scale}
+    _assert_close_in_norm(got_g, want_g, 1e-3, 1e-6 * scale)
+
+
+def _assert_close_in_norm(got, want, rtol, atol):
+    """Dicts of tensors: each |got - want| <= rtol |want| + atol (Frobenius norms); the worst
+    five relative misfits in the message."""
+    bad = {k: ((got[k] - want[k]).norm() / want[k].norm().clamp(min=1e-12)).item()
+           for k in want if (got[k] - want[k]).norm() > rtol * want[k].norm() + atol}
     assert not bad, sorted(bad.items(), key=lambda kv: -kv[1])[:5]
 
 
@@ -276,10 +281,7 @@ def test_channels_last_backbone_changes_nothing(tiny_split, monkeypatch):
         torch.testing.assert_close(got32[0][k], want32[0][k], rtol=1e-5, atol=1e-5, msg=k)
     (f, g), (wf, wg) = got64, want64
     assert g.keys() == wg.keys() and len(g) > 100
-    bad = {k: ((a - b).norm() / b.norm()).item()
-           for k, a, b in [(k, f[k], wf[k]) for k in wf] + [(k, g[k], wg[k]) for k in wg]
-           if (a - b).norm() > 1e-9 * b.norm() + 1e-300}
-    assert not bad, sorted(bad.items(), key=lambda kv: -kv[1])[:5]
+    _assert_close_in_norm({**f, **g}, {**wf, **wg}, 1e-9, 0.0)
 
 
 @pytest.mark.parametrize('detach', [False, True])
