@@ -11,50 +11,12 @@ import json
 
 import pytest
 import torch
-from mmengine.evaluator import BaseMetric, Evaluator
+from mmengine.evaluator import Evaluator
 from mmengine.hooks import Hook
-from mmengine.model import BaseModel
 from mmengine.runner import Runner
-from torch.utils.data import Dataset
 
 from mvsdet.engine.learning_curve_hook import LearningCurveHook
-
-
-class _Regression(Dataset):
-    def __init__(self, seed):
-        g = torch.Generator().manual_seed(seed)
-        self.x = torch.randn(32, 4, generator=g)
-        self.y = self.x @ torch.tensor([1., -2., 3., .5]) + 0.1
-
-    def __len__(self):
-        return len(self.x)
-
-    def __getitem__(self, i):
-        return dict(inputs=self.x[i], target=self.y[i])
-
-
-class _Toy(BaseModel):
-    def __init__(self):
-        super().__init__()
-        self.lin = torch.nn.Linear(4, 8)
-        self.out = torch.nn.Linear(8, 1)
-
-    def forward(self, inputs, target=None, mode='tensor'):
-        pred = self.out(torch.relu(self.lin(inputs))).squeeze(-1)
-        if mode == 'loss':
-            return dict(loss=((pred - target) ** 2).mean())
-        return pred
-
-
-class _MSE(BaseMetric):
-    default_prefix = 'toy'
-
-    def process(self, data_batch, data_samples):
-        pred = torch.stack(list(data_samples))
-        self.results.append((((pred - data_batch['target']) ** 2).sum().item(), len(pred)))
-
-    def compute_metrics(self, results):
-        return dict(mse=sum(r[0] for r in results) / sum(r[1] for r in results))
+from tests.engine.toy import ToyMSE, ToyRegressionDataset, ToyRegressor
 
 
 class _Killed(Exception):
@@ -80,12 +42,13 @@ def _runner(work_dir, kill_at=None, resume=False):
     hooks = [LearningCurveHook()] + ([_KillDuringValidation(kill_at)] if kill_at else [])
     loader = dict(batch_size=8, num_workers=0, collate_fn=dict(type='default_collate'))
     return Runner(
-        model=_Toy(), work_dir=str(work_dir), experiment_name=f'toy{next(_names)}', custom_hooks=hooks,
-        train_dataloader=dict(dataset=_Regression(1), **loader,
+        model=ToyRegressor(), work_dir=str(work_dir), experiment_name=f'toy{next(_names)}',
+        custom_hooks=hooks,
+        train_dataloader=dict(dataset=ToyRegressionDataset(), **loader,
                               sampler=dict(type='DefaultSampler', shuffle=True, seed=0)),
-        val_dataloader=dict(dataset=_Regression(2), **loader,
+        val_dataloader=dict(dataset=ToyRegressionDataset(n=16), **loader,
                             sampler=dict(type='DefaultSampler', shuffle=False)),
-        val_evaluator=Evaluator(_MSE()), val_cfg=dict(),
+        val_evaluator=Evaluator(ToyMSE()), val_cfg=dict(),
         optim_wrapper=dict(optimizer=dict(type='AdamW', lr=1e-2, weight_decay=1e-4)),
         train_cfg=dict(by_epoch=False, max_iters=6, val_interval=2),
         default_hooks=dict(checkpoint=dict(type='CheckpointHook', interval=2, by_epoch=False),
@@ -116,6 +79,6 @@ def test_run_killed_during_validation_resumes_with_the_full_curve(tmp_path, kill
     got = _curve(tmp_path / 'run')
     assert [p['iter'] for p in got] == [p['iter'] for p in want]
     for g, w in zip(got, want):  # the same weights scored on the same data
-        assert g['toy/mse'] == pytest.approx(w['toy/mse'], rel=1e-6)
+        assert g['mse'] == pytest.approx(w['mse'], rel=1e-6)
     for k, v in ref.model.state_dict().items():
         torch.testing.assert_close(resumed.model.state_dict()[k], v, rtol=0, atol=0)
