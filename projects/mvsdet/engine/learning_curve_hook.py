@@ -35,7 +35,6 @@ class LearningCurveHook(Hook):
     def __init__(self, filename: str = 'learning_curve.json', keys=None):
         self.filename, self.keys = filename, None if keys is None else tuple(keys)
         self.points = []
-        self._checked_resume = False
 
     def before_train(self, runner):
         self.path = osp.join(runner.work_dir, self.filename)
@@ -53,14 +52,11 @@ class LearningCurveHook(Hook):
                                  "{'iter': ..., <metric>: ...} dicts")
             self.points = [p for p in points if p['iter'] <= runner.iter]
         self._write()
-        self._checked_resume = False
 
     def before_train_epoch(self, runner):
         # here, not in before_train: every hook (CheckpointHook's save_best included) has set
-        # itself up before this validation reaches its after_val_epoch
-        if self._checked_resume:
-            return
-        self._checked_resume = True
+        # itself up before this validation reaches its after_val_epoch. Only the first epoch of
+        # a run can find a due validation without a point: the loop validated the later ones.
         if self._validation_missed(runner):
             runner.logger.info(f'LearningCurveHook: iteration {runner.iter} was due a validation '
                                'that the stopped run did not finish; validating before resuming')
