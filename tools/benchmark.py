@@ -522,7 +522,12 @@ def _means(dicts, keys):
 def _write_md(stem, suite, out, iters):
     from mvsdet.data_tools.io import atomic_write_bytes
     results = out['methods']
-    head = (f'# SynthRooms {suite} suite' + (' (partial: still running)' if out['partial'] else '')
+    # a suite trained one --only at a time stays partial for good when a run is never trained:
+    # say which, rather than suggesting it is still running
+    missing = [r[0] for r in SUITES[suite] if r[0] not in results]
+    partial = ((' (partial: not run: ' + ', '.join(missing) + ')') if missing else
+               ' (partial: still running)') if out['partial'] else ''
+    head = (f'# SynthRooms {suite} suite{partial}'
             + f'\n\n`{out["command"]}` at {out["git_rev"]}, {iters} iterations per run\n\n')
     tail = ''
     if any('test' in r for r in results.values()):

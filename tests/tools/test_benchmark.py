@@ -60,6 +60,27 @@ def test_ablation_runs_are_deduplicated_resumed_and_tabled(tmp_path):
     assert '## Number of planes M' in md and 'Δ train GiB' in md and '(= ps1_sw1)' in md
 
 
+def test_partial_header_names_the_runs_never_trained(tmp_path):
+    """A suite trained one ``--only`` at a time stays partial when a run is never trained (the
+    3000-iteration main suite has no GT-supervised diagnostic): its Markdown names that run, and
+    says "still running" only while every run has figures but more are to come."""
+    sys.path.insert(0, osp.join(ROOT, 'tools'))
+    import benchmark
+    row = dict(iters=2, params=1, train_s_per_iter=1.0, peak_train_gib=1.0,
+               test_s_per_scene=1.0, peak_test_gib=1.0, **{'mAP_0.25': 0.5, 'mAP_0.50': 0.25})
+    names = [r[0] for r in benchmark.SUITES['main']]
+    stem = str(tmp_path / 'synthrooms_main')
+
+    def head(methods, partial):
+        out = dict(methods=methods, command='c', git_rev='r', partial=partial)
+        benchmark._write_md(stem, 'main', out, 2)
+        return (tmp_path / 'synthrooms_main.md').read_text().splitlines()[0]
+    assert head({n: row for n in names[:-1]}, True) == \
+        f'# SynthRooms main suite (partial: not run: {names[-1]})'
+    assert head({n: row for n in names}, True) == '# SynthRooms main suite (partial: still running)'
+    assert head({n: row for n in names}, False) == '# SynthRooms main suite'
+
+
 class _Interrupted(Exception):
     pass
 
