@@ -66,6 +66,13 @@ def test_learning_curve_figure(tmp_path):
             learning_curve_figure(str(tmp_path / 'x.png'), bad)
 
 
+def test_curve_styles_colour_by_method_and_style_by_seed():
+    from mvsdet.visualization import curve_styles
+    st = curve_styles(['a (seed 0)', 'b', 'a (seed 1)', 'a (seed 2)'])
+    assert st['a (seed 0)'][0] == st['a (seed 1)'][0] == st['a (seed 2)'][0] != st['b'][0]
+    assert len({st[f'a (seed {k})'][1] for k in range(3)}) == 3 and st['b'][1] == '-'
+
+
 def test_image_rows_stacks_captioned_rows():
     from mvsdet.visualization import image_rows
     tiles = [np.full((20, 30, 3), v, np.uint8) for v in (10, 200)]

@@ -134,6 +134,24 @@ CURVE_PANELS = (('mAP_0.25', 'mAP@0.25'), ('mAP_0.50', 'mAP@0.5'),
                 ('depth_rmse', 'depth RMSE (m)'))
 
 
+def curve_styles(labels) -> dict:
+    """``{label: (colour, linestyle)}`` for learning-curve labels ``'<method>'`` or
+    ``'<method> (seed <k>)'``: one colour per method (in order of first appearance), the seeds of a
+    method told apart by line style, so a plot with several seeds per method still reads by
+    method."""
+    import matplotlib
+    palette = matplotlib.colormaps['tab10'].colors
+    styles = ('-', '--', ':', '-.')
+    methods, seen, out = {}, {}, {}
+    for label in labels:
+        method = label.split(' (seed ')[0]
+        colour = palette[methods.setdefault(method, len(methods)) % len(palette)]
+        k = seen.get(method, 0)
+        seen[method] = k + 1
+        out[label] = (colour, styles[k % len(styles)])
+    return out
+
+
 def learning_curve_figure(path: str, curves: dict, title: str = '') -> None:
     """Validation metrics against the training iteration, one panel per metric.
 
@@ -159,11 +177,13 @@ def learning_curve_figure(path: str, curves: dict, title: str = '') -> None:
                          f'{[k for k, _ in CURVE_PANELS]}')
     fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 3.4), dpi=100,
                              squeeze=False)
+    style = curve_styles(curves)
     for ax, (key, name) in zip(axes[0], panels):
         for label, points in curves.items():
             xy = sorted((p['iter'], p[key]) for p in points if p.get(key) is not None)
             if xy:
-                ax.plot(*zip(*xy), marker='o', markersize=3, label=label)
+                ax.plot(*zip(*xy), marker='o', markersize=3, label=label, color=style[label][0],
+                        linestyle=style[label][1])
         ax.set_xlabel('training iteration')
         ax.set_ylabel(name)
         ax.set_title(name, fontsize=9)
