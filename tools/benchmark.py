@@ -525,8 +525,10 @@ def _write_md(stem, suite, out, iters):
     # a suite trained one --only at a time stays partial for good when a run is never trained:
     # say which, rather than suggesting it is still running
     missing = [r[0] for r in SUITES[suite] if r[0] not in results]
-    partial = ((' (partial: not run: ' + ', '.join(missing) + ')') if missing else
-               ' (partial: still running)') if out['partial'] else ''
+    partial = ''
+    if out['partial']:
+        partial = f' (partial: not run: {", ".join(missing)})' if missing else \
+            ' (partial: still running)'
     head = (f'# SynthRooms {suite} suite{partial}'
             + f'\n\n`{out["command"]}` at {out["git_rev"]}, {iters} iterations per run\n\n')
     tail = ''
