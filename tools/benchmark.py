@@ -257,7 +257,19 @@ def _score_test_suite(a, stem, iters):
         if 'same_run_as' in r:
             continue
         per_seed = r.get('seeds', [r])
+        if a.seeds:  # score only these; the other seeds keep their recorded test figures
+            trained = {x['seed'] for x in per_seed}
+            if not set(a.seeds) <= trained:
+                raise SystemExit(f'[benchmark] --score-test --seeds: {name} has no finished '
+                                 f'seed {sorted(set(a.seeds) - trained)} in {stem}.json')
+            unscored = sorted(x['seed'] for x in per_seed
+                              if x['seed'] not in a.seeds and 'test' not in x)
+            if unscored:
+                raise SystemExit(f'[benchmark] --score-test --seeds: {name} seed {unscored} '
+                                 'has no test figures yet: add it to --seeds')
         for x in per_seed:
+            if a.seeds and x['seed'] not in a.seeds:
+                continue
             ckpt = _final_checkpoint(a.work_dir, name, x['seed'], iters)
             print(f'[benchmark] --score-test {a.score_test}: {name} (seed {x["seed"]}) {ckpt}',
                   flush=True)
@@ -375,7 +387,8 @@ def main(argv=None):
     p.add_argument('--seeds', type=int, nargs='+',
                    help='training seeds per run (default: --seed alone). With several, a '
                    "method's figures are the means over its seeds, with <metric>_std (sample "
-                   'standard deviation) and a "seeds" list of the per-seed figures')
+                   'standard deviation) and a "seeds" list of the per-seed figures. With '
+                   '--score-test: score only these seeds (the others keep their test figures)')
     p.add_argument('--only', nargs='+', help='run only these names of the suite, in this order')
     p.add_argument('--quick', action='store_true', help='tiny data, 4 iterations: a smoke test')
     p.add_argument('--resume', action='store_true',

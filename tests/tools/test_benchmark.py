@@ -240,3 +240,43 @@ def test_score_test_gives_the_runs_own_figures_on_its_split(tiny_split, tmp_path
                               {'test': {'ann_file': 'a', 'mAP_0.25': 0.3, 'mAP_0.50': 0.2}}])
     assert m['mAP_0.25'] == pytest.approx(0.2) and m['mAP_0.25_std'] == pytest.approx(0.02 ** 0.5)
     assert m['mAP_0.50'] is None and m['mAP_0.50_std'] is None and m['ann_file'] == 'a'
+
+
+def test_score_test_seeds_scores_only_those_seeds(tmp_path, monkeypatch):
+    """--score-test --seeds 2: only seed 2's checkpoint is scored; seeds 0 and 1 keep the test
+    figures recorded when their (since deleted) checkpoints were scored, and the method's test
+    mean is over all three. A seed outside --seeds without test figures, or a --seeds seed the
+    run never finished, is an error naming it."""
+    sys.path.insert(0, osp.join(ROOT, 'tools'))
+    import benchmark
+    scored = []
+
+    def fake_score(config, options, data_root, ckpt, ann_file, work_dir):
+        scored.append(ckpt)
+        return {'ann_file': ann_file, 'mAP_0.25': 0.6, 'mAP_0.50': 0.3, 'depth_rmse': 0.9}
+
+    monkeypatch.setattr(benchmark, 'score_test', fake_score)
+    monkeypatch.setattr(benchmark, '_final_checkpoint',
+                        lambda work, name, seed, iters: f'{name}/seed{seed}/iter_{iters}.pth')
+    old = {'ann_file': 't.pkl', 'mAP_0.25': 0.3, 'mAP_0.50': 0.1, 'depth_rmse': 0.6}
+    seeds = [dict(seed=s, config='c.py', options=None, **{'mAP_0.25': 0.5})
+             for s in (0, 1, 2)]
+    seeds[0]['test'], seeds[1]['test'] = dict(old), dict(old, **{'mAP_0.25': 0.6})
+    suite = dict(suite='main', iters=2, command='train it', git_rev='r', seeds=[0, 1, 2],
+                 partial=True, methods={'nerfdet': dict(config='c.py', seeds=seeds)})
+    (tmp_path / 'synthrooms_main.json').write_text(json.dumps(suite))
+    (tmp_path / 't.pkl').write_bytes(b'')
+    args = ['--suite', 'main', '--iters', '2', '--data-root', str(tmp_path), '--out-dir',
+            str(tmp_path), '--score-test', 't.pkl', '--only', 'nerfdet']
+    with pytest.raises(SystemExit, match=r'nerfdet has no finished seed \[3\]'):
+        benchmark.main(args + ['--seeds', '2', '3'])
+    assert benchmark.main(args + ['--seeds', '2']) == 0
+    assert scored == ['nerfdet/seed2/iter_2.pth']
+    r = json.loads((tmp_path / 'synthrooms_main.json').read_text())['methods']['nerfdet']
+    assert [x['test']['mAP_0.25'] for x in r['seeds']] == [0.3, 0.6, 0.6]
+    assert r['test']['mAP_0.25'] == pytest.approx(0.5) and r['test']['depth_rmse'] == \
+        pytest.approx(0.7)
+    del r['seeds'][1]['test']
+    (tmp_path / 'synthrooms_main.json').write_text(json.dumps(dict(suite, methods={'nerfdet': r})))
+    with pytest.raises(SystemExit, match=r'nerfdet seed \[1\] has no test figures yet'):
+        benchmark.main(args + ['--seeds', '2'])
