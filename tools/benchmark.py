@@ -257,19 +257,19 @@ def _score_test_suite(a, stem, iters):
         if 'same_run_as' in r:
             continue
         per_seed = r.get('seeds', [r])
-        if a.seeds:  # score only these; the other seeds keep their recorded test figures
-            trained = {x['seed'] for x in per_seed}
-            if not set(a.seeds) <= trained:
+        # --seeds: score only these; the other seeds keep their recorded test figures
+        to_score = [x for x in per_seed if not a.seeds or x['seed'] in a.seeds]
+        if a.seeds:
+            absent = sorted(set(a.seeds) - _seeds_done(r))
+            if absent:
                 raise SystemExit(f'[benchmark] --score-test --seeds: {name} has no finished '
-                                 f'seed {sorted(set(a.seeds) - trained)} in {stem}.json')
+                                 f'seed {absent} in {stem}.json')
             unscored = sorted(x['seed'] for x in per_seed
                               if x['seed'] not in a.seeds and 'test' not in x)
             if unscored:
                 raise SystemExit(f'[benchmark] --score-test --seeds: {name} seed {unscored} '
                                  'has no test figures yet: add it to --seeds')
-        for x in per_seed:
-            if a.seeds and x['seed'] not in a.seeds:
-                continue
+        for x in to_score:
             ckpt = _final_checkpoint(a.work_dir, name, x['seed'], iters)
             print(f'[benchmark] --score-test {a.score_test}: {name} (seed {x["seed"]}) {ckpt}',
                   flush=True)
