@@ -148,6 +148,9 @@ def run_one(name, config, options, data_root, iters, work_dir, seed, resume=Fals
                train_s_per_iter=train_s / max(1, iters - start), test_s_per_scene=test_s / n_test,
                peak_train_gib=mem_train.gib, peak_test_gib=mem_test.gib,
                peak_train_cuda_gib=mem_train.cuda_gib, peak_test_cuda_gib=mem_test.cuda_gib,
+               # the code that trained (finished) this run: seeds merged across sittings can
+               # come from different revisions
+               git_rev=_git_rev(),
                **{k: _finite(metrics[k]) for k in ACCURACY_METRICS if k in metrics})
     if start:
         out['resumed_from_iter'] = start
@@ -173,11 +176,18 @@ def _finite(v):
 
 
 def _git_rev():
+    """HEAD, with ``+dirty`` when tracked code (projects/, configs/, tools/, setup.py) differs
+    from it: a figure then says it came from uncommitted code. None outside a git checkout."""
+    def git(*args):
+        return subprocess.run(['git', *args], cwd=ROOT, capture_output=True, text=True,
+                              check=True).stdout.strip()
     try:
-        return subprocess.run(['git', 'rev-parse', 'HEAD'], cwd=ROOT, capture_output=True,
-                              text=True, check=True).stdout.strip()
+        rev = git('rev-parse', 'HEAD')
+        dirty = git('status', '--porcelain', '--untracked-files=no', '--', 'projects', 'configs',
+                    'tools', 'setup.py')
     except Exception:  # noqa: BLE001
         return None
+    return rev + '+dirty' if dirty else rev
 
 
 def _cfg_option(key, value):
@@ -507,11 +517,12 @@ def _seeds_done(r):
 def _over_seeds(per_seed):
     """Per-seed figures (each with ``seed``) -> the method's: the first seed's description,
     each of ``SEED_METRICS`` the mean over seeds with ``<metric>_std`` (sample standard deviation,
-    ddof 1; 0 for one seed), ``seeds`` the per-seed dicts in seed order. A metric that some seed
+    ddof 1; 0 for one seed), ``seeds`` the per-seed dicts in seed order (each keeps its own
+    ``git_rev`` and ``test``). A metric that some seed
     could not compute (null: nothing predicted) is null in the mean too."""
     per_seed = sorted(per_seed, key=lambda r: r['seed'])
     out = {k: v for k, v in per_seed[0].items()
-           if k not in SEED_METRICS + ('curve', 'seed', 'test')}
+           if k not in SEED_METRICS + ('curve', 'seed', 'test', 'git_rev')}
     out.update(_means(per_seed, SEED_METRICS))
     out['seeds'] = per_seed
     return out

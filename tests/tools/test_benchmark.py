@@ -24,6 +24,7 @@ def test_main_suite_quick(tmp_path):
     for name, m in out['methods'].items():
         assert m['iters'] == 2 and m['params'] > 0 and m['train_s_per_iter'] > 0
         assert m['peak_train_gib'] > 0 and m['test_s_per_scene'] > 0
+        assert m['git_rev'].split('+')[0] == out['git_rev'].split('+')[0]  # the training code
         for k in ('mAP_0.25', 'mAP_0.50'):
             assert m[k] is None or 0 <= m[k] <= 1
     mv = out['methods']['mvsdet']
@@ -170,7 +171,8 @@ def test_seeds_are_averaged_and_resumed_per_seed(tmp_path, monkeypatch):
         seed = int(cmd[cmd.index('--seed') + 1])
         calls.append((seed, cmd[cmd.index('--work-dir') + 1], '--resume' in cmd))
         r = dict(name='imvoxelnet', iters=1, params=10, train_s_per_iter=1.0 + seed,
-                 peak_train_gib=2.0, **{'mAP_0.25': 0.1 * seed, 'mAP_0.50': None})
+                 peak_train_gib=2.0, git_rev=f'rev{seed}',
+                 **{'mAP_0.25': 0.1 * seed, 'mAP_0.50': None})
         return types.SimpleNamespace(returncode=0, stdout='BENCHMARK_RESULT ' + json.dumps(r),
                                      stderr='')
     monkeypatch.setattr(benchmark.subprocess, 'run', fake_run)
@@ -191,6 +193,8 @@ def test_seeds_are_averaged_and_resumed_per_seed(tmp_path, monkeypatch):
         statistics.stdev([1.0, 2.0]))
     assert m['mAP_0.25'] == pytest.approx(0.05) and m['peak_train_gib_std'] == 0
     assert m['mAP_0.50'] is None and m['mAP_0.50_std'] is None  # a seed predicted nothing
+    # each seed names the code that trained it; the mean names none (seeds may differ)
+    assert [s['git_rev'] for s in m['seeds']] == ['rev0', 'rev1'] and 'git_rev' not in m
     calls.clear()
     benchmark.main(args + ['0', '1', '2', '--resume'])
     assert [c[0] for c in calls] == [2] and calls[0][2]  # only the new seed, resumable
