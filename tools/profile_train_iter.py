@@ -2,12 +2,17 @@
 backward and the optimizer step, on fixed batches of the train split.
 
     python tools/profile_train_iter.py [CONFIG] [--data-root data/synthrooms] [--batches 5]
-        [--repeats 2] [--threads 2] [--work-dir DIR] [--cfg-options k=v ...]
+        [--repeats 2] [--threads 2] [--ops N] [--work-dir DIR] [--cfg-options k=v ...]
 
 The first batch warms up and is not timed; the others are run ``--repeats`` times (the weights
 move: it is a training step). The render head's loss is called through ``loss``, not
 ``forward``, so it is part of "forward rest". Prints a table and, last, one JSON line. Time it on
 a quiet machine: another process on the cores changes every figure.
+
+``--ops N`` also records the timed iterations with ``torch.profiler`` and lists the N operators
+(by name and input shapes, forward and backward alike) with the most self CPU time per
+iteration: which convolution, which sampling, which copy. The profiler's own overhead makes the
+phase times a few per cent higher than without it.
 """
 import argparse
 import json
@@ -28,11 +33,13 @@ def main(argv=None):
     p.add_argument('--batches', type=int, default=5, help='timed batches (after one warm-up)')
     p.add_argument('--repeats', type=int, default=2, help='passes over the timed batches')
     p.add_argument('--threads', type=int, default=2)
+    p.add_argument('--ops', type=int, default=0, metavar='N',
+                   help='list the N operators with the most self CPU time (torch.profiler)')
     p.add_argument('--work-dir', default=osp.join(ROOT, 'work_dirs', 'profile'))
     p.add_argument('--cfg-options', nargs='+', action=DictAction, metavar='KEY=VALUE')
     a = p.parse_args(argv)
-    if a.batches < 1 or a.repeats < 1 or a.threads < 1:
-        raise SystemExit('[profile] --batches, --repeats and --threads must be >= 1')
+    if a.batches < 1 or a.repeats < 1 or a.threads < 1 or a.ops < 0:
+        raise SystemExit('[profile] --batches, --repeats and --threads must be >= 1, --ops >= 0')
     sys.path.insert(0, ROOT)
     import mvsdet  # noqa: F401
     import torch
@@ -77,10 +84,16 @@ def main(argv=None):
         child.register_forward_hook(post)
     phase_s = defaultdict(float)
     order = batches[:1] + batches[1:] * a.repeats
+    prof = None
+    if a.ops:
+        from torch.profiler import ProfilerActivity, profile
+        prof = profile(activities=[ProfilerActivity.CPU], record_shapes=True)
     for k, batch in enumerate(order):
         if k == 1:  # the warm-up batch is not counted
             phase_s.clear()
             module_s.clear()
+            if prof is not None:
+                prof.start()
         t0 = time.perf_counter()
         data = model.data_preprocessor(batch, True)
         losses = model(**data, mode='loss')
@@ -95,6 +108,13 @@ def main(argv=None):
         phase_s['backward'] += t2 - t1
         phase_s['step'] += t3 - t2
     n = len(order) - 1
+    ops = []
+    if prof is not None:
+        prof.stop()
+        events = sorted(prof.key_averages(group_by_input_shape=True),
+                        key=lambda e: -e.self_cpu_time_total)[:a.ops]
+        ops = [dict(op=e.key, self_s=e.self_cpu_time_total / 1e6 / n, calls=e.count / n,
+                    input_shapes=e.input_shapes) for e in events]
     phases = {k: v / n for k, v in phase_s.items()}
     modules = {k: v / n for k, v in sorted(module_s.items(), key=lambda kv: -kv[1])}
     modules['forward rest'] = phases['forward'] - sum(modules.values())
@@ -105,9 +125,14 @@ def main(argv=None):
         print(f'{k:<10} {v:.3f} s')
     print(f'{"total":<10} {total:.3f} s/iter')
     print('forward by module: ' + ', '.join(f'{k} {v:.3f}' for k, v in modules.items()))
+    if ops:
+        print(f'top {len(ops)} operators by self CPU time per iteration (forward + backward):')
+        for o in ops:
+            shapes = ', '.join(str(tuple(x)) for x in o['input_shapes'] if x)
+            print(f'  {o["self_s"]:7.3f} s  {o["calls"]:6.1f} calls  {o["op"]:<32s} {shapes}')
     print(json.dumps(dict(config=a.config, threads=a.threads, iters=n, data_s=data_s,
                           total_s=total, **{f'{k}_s': v for k, v in phases.items()},
-                          forward_modules_s=modules)))
+                          forward_modules_s=modules, **({'ops': ops} if a.ops else {}))))
     return 0
 
 

@@ -1,5 +1,6 @@
 """tools/profile_train_iter.py: the phases and the per-module forward times of a training
-iteration, and a missing split named (in this process: the tool's work is the model's)."""
+iteration, its costliest operators, and a missing split named (in this process: the tool's work
+is the model's)."""
 import os.path as osp
 import sys
 
@@ -21,7 +22,8 @@ def test_profile_reports_phases_and_modules(tiny_split, tmp_path, capsys):
     threads = torch.get_num_threads()
     try:
         assert _tool().main(['--data-root', root, '--batches', '1', '--repeats', '1',
-                             '--threads', '1', '--work-dir', str(tmp_path), '--cfg-options',
+                             '--threads', '1', '--ops', '6', '--work-dir', str(tmp_path),
+                             '--cfg-options',
                              'train_dataloader.dataset.ann_file=synthrooms_infos_tiny.pkl']) == 0
     finally:
         torch.set_num_threads(threads)
@@ -32,6 +34,20 @@ def test_profile_reports_phases_and_modules(tiny_split, tmp_path, capsys):
     for name in ('backbone', 'depth_neck', 'backprojector', 'neck_3d', 'bbox_head'):
         assert mods[name] > 0, name
     assert abs(sum(mods.values()) - out['forward_s']) < 1e-9
+    # the operator table: the 6 costliest by self time, costliest first; a training step of
+    # this model spends most in convolutions, so they lead the table; self times are disjoint
+    # parts of the step's wall time on its one thread
+    ops = out['ops']
+    assert len(ops) == 6 and all(o['self_s'] > 0 and o['calls'] >= 1 for o in ops)
+    assert [o['self_s'] for o in ops] == sorted((o['self_s'] for o in ops), reverse=True)
+    assert any('convolution' in o['op'] for o in ops[:3]), [o['op'] for o in ops]
+    assert sum(o['self_s'] for o in ops) <= out['total_s']
+    assert any(o['input_shapes'] for o in ops)
+
+
+def test_profile_rejects_negative_ops(tmp_path):
+    with pytest.raises(SystemExit, match='--ops >= 0'):
+        _tool().main(['--data-root', str(tmp_path), '--ops', '-1'])
 
 
 def test_profile_names_a_missing_split(tmp_path):
