@@ -1,7 +1,7 @@
 """Why does MVSNeck's depth learn so little? Measures, on val scenes, what limits plane sweeping.
 
     python tools/diagnose_depth.py CONFIG [CKPT] [--data-root data/synthrooms] [--scenes 10]
-                                   [--match-size HxW] [--neighbors S]
+                                   [--match-size HxW] [--neighbors S] [--depth-bins 1,2,3,4,5]
 
 Per scene (views as the config's test pipeline picks them, depth at the feature map's size):
   covisible      share of pixels whose GT surface point is seen by at least one of the 2 nearest
@@ -14,10 +14,17 @@ Per scene (views as the config's test pipeline picks them, depth at the feature 
   const_within1  the best constant plane's share (one plane for all pixels of the scene);
   net_within1    the network's probability volume (argmax), if CKPT given (else untrained);
   net_rmse / const_rmse   expected-depth RMSE of the network vs the best constant depth (the GT
-                 mean of the scene), and rgb_rmse for the raw cost's argmin plane.
+                 mean of the scene), and rgb_rmse for the raw cost's argmin plane;
+  net_mode_rmse / net_topk_rmse   the RMSE of the network's most probable plane (its depth with
+                 offset) and of its top-k proposals' mean (scores renormalised over the k):
+                 how much of net_rmse is the spread of the distribution rather than its ranking.
 --match-size / --neighbors change only the raw-RGB rows (rgb_*, rgb_const_*: matching on another
 map size or with more neighbours, against the best constant at that size).
-Prints one table row per scene and the means; the last line is a JSON object.
+Where the network's depth error lies, pooled over the scenes' valid pixels, by GT depth in the
+bins that ``--depth-bins`` edges make (below the first and from the last edge on are bins too):
+each bin's share of the pixels and of the squared error, its mean GT and mean predicted depth,
+and its RMSE (``depth_bins`` in the JSON).
+Prints one table row per scene, the means and the bins; the last line is a JSON object.
 """
 import argparse
 import json
@@ -27,6 +34,31 @@ import sys
 import torch
 
 ROOT = osp.dirname(osp.dirname(osp.abspath(__file__)))
+
+
+def error_by_depth_bin(pred: torch.Tensor, gt: torch.Tensor, edges) -> list:
+    """pred, gt (P,) depths of valid pixels, edges ascending (E,) -> E + 1 dicts, one per GT bin
+    [0, e_0), [e_0, e_1), ..., [e_{E-1}, inf) (lo, hi; hi None for the last): pixel share,
+    share of the squared error, mean GT, mean prediction, RMSE (the last three None for an
+    empty bin)."""
+    e = torch.as_tensor(list(edges), dtype=torch.float64)
+    pred, gt = pred.double().flatten(), gt.double().flatten()
+    sq = (pred - gt) ** 2
+    which = torch.bucketize(gt, e, right=True)  # bin b holds e[b-1] <= gt < e[b]
+    n = torch.bincount(which, minlength=len(e) + 1).double()
+    sums = [torch.zeros(len(e) + 1, dtype=torch.float64).index_add_(0, which, v)
+            for v in (sq, gt, pred)]
+    total_n, total_sq = max(gt.numel(), 1), float(sq.sum())
+    bounds = [0.0] + e.tolist() + [None]
+    out = []
+    for b in range(len(e) + 1):
+        k = float(n[b])
+        out.append(dict(lo=bounds[b], hi=bounds[b + 1], pixel_share=k / total_n,
+                        error_share=float(sums[0][b]) / total_sq if total_sq else 0.0,
+                        mean_gt=float(sums[1][b]) / k if k else None,
+                        mean_pred=float(sums[2][b]) / k if k else None,
+                        rmse=(float(sums[0][b]) / k) ** 0.5 if k else None))
+    return out
 
 
 def main(argv=None):
@@ -40,7 +72,15 @@ def main(argv=None):
                    help='HxW of the raw-RGB matching (default: the feature map size)')
     p.add_argument('--neighbors', type=int, default=None,
                    help='source views of the raw-RGB matching (default: the neck\'s)')
+    p.add_argument('--depth-bins', default='1,2,3,4,5', metavar='E1,E2,...',
+                   help='ascending GT-depth bin edges (m) of the network\'s error breakdown')
     a = p.parse_args(argv)
+    try:
+        edges = [float(v) for v in a.depth_bins.split(',')]
+        assert edges and all(x < y for x, y in zip(edges, edges[1:]))
+    except (ValueError, AssertionError):
+        p.error(f'--depth-bins expects ascending edges in metres, e.g. 1,2,3,4,5, got '
+                f'{a.depth_bins!r}')
     if a.neighbors is not None and a.neighbors < 1:
         p.error(f'--neighbors must be >= 1, got {a.neighbors}')
     try:
@@ -55,9 +95,9 @@ def main(argv=None):
     from mmengine.config import Config
     from mmengine.dataset import pseudo_collate
     from mmengine.registry import init_default_scope
-    from mmengine.runner import load_checkpoint
 
     from mvsdet import geometry
+    from mvsdet.engine.checkpoints import load_checked
     from mvsdet.models.mvs_neck import MVSNeck
     init_default_scope('mmdet3d')
     torch.manual_seed(0)  # the untrained network is then the same in every run
@@ -66,7 +106,8 @@ def main(argv=None):
         cfg.model.backbone.pretrained = False
     model = MODELS.build(cfg.model)
     if a.checkpoint:
-        load_checkpoint(model, a.checkpoint, map_location='cpu', strict=True)
+        # a release has no render head (training only; this tool never renders)
+        load_checked(model, a.checkpoint, 'CKPT')
     else:  # the untrained network, as training starts from it
         model.init_weights()
     model.eval()
@@ -78,7 +119,7 @@ def main(argv=None):
                        depth_range=neck.depth_range,
                        num_neighbors=a.neighbors or neck.num_neighbors)
     planes = neck.planes
-    rows = []
+    rows, net_pred, net_gt = [], [], []
     for i in range(min(a.scenes, len(ds))):
         batch = model.data_preprocessor(pseudo_collate([ds[i]]), False)
         x = batch['inputs']
@@ -120,6 +161,13 @@ def main(argv=None):
             def within1(plane, ref=gt_plane, mask=valid):
                 return float(((plane - ref).abs() <= 1)[mask].float().mean())
             dv, dv_m = gt[valid], gt_m[valid_m]
+            # the distribution's other summaries: its most probable plane (with that plane's
+            # offset) and the mean of its top-k proposals renormalised over the k
+            mode_depth = out['plane_depth'].gather(1, out['prob'].argmax(1, keepdim=True))[:, 0]
+            w_k = out['topk_score'] / out['topk_score'].sum(1, keepdim=True)
+            topk_depth = (w_k * out['topk_depth']).sum(1)
+            net_pred.append(out['depth'][valid])
+            net_gt.append(dv)
             row = dict(scene=ds[i]['data_samples'].metainfo['scene_id'],
                        covisible=float(seen[valid].float().mean()),
                        rgb_within1=within1(score.argmin(1), gt_plane_m, valid_m),
@@ -130,6 +178,8 @@ def main(argv=None):
                        rgb_rmse=float((planes[score.argmin(1)][valid_m] - dv_m).square().mean()
                                       .sqrt()),
                        net_rmse=float((out['depth'][valid] - dv).square().mean().sqrt()),
+                       net_mode_rmse=float((mode_depth[valid] - dv).square().mean().sqrt()),
+                       net_topk_rmse=float((topk_depth[valid] - dv).square().mean().sqrt()),
                        const_rmse=float((dv - dv.mean()).square().mean().sqrt()))
             if match_size or a.neighbors:  # the constant at the matching's own pixels
                 row.update(rgb_const_within1=max(
@@ -142,7 +192,16 @@ def main(argv=None):
     keys = [k for k in rows[0] if k != 'scene']
     mean = {k: sum(r[k] for r in rows) / len(rows) for k in keys}
     print('mean: ' + ' '.join(f'{k}={v:.3f}' for k, v in mean.items()))
-    print(json.dumps(dict(mean=mean, rows=rows, config=a.config, checkpoint=a.checkpoint)))
+    bins = error_by_depth_bin(torch.cat(net_pred), torch.cat(net_gt), edges)
+    print('network depth error by GT depth (m), all scenes\' valid pixels pooled:')
+    for b in bins:
+        stats = (f'mean GT {b["mean_gt"]:.2f}, mean predicted {b["mean_pred"]:.2f}, '
+                 f'RMSE {b["rmse"]:.3f}' if b['rmse'] is not None else 'no pixels')
+        hi = 'inf' if b['hi'] is None else f'{b["hi"]:g}'
+        print(f'  [{b["lo"]:g}, {hi}): pixels {b["pixel_share"]:.3f}, squared error '
+              f'{b["error_share"]:.3f}, {stats}')
+    print(json.dumps(dict(mean=mean, rows=rows, depth_bins=bins, config=a.config,
+                          checkpoint=a.checkpoint)))
     return 0
 
 

@@ -17,13 +17,14 @@ def build(config, checkpoint, cfg_options=None):
     from mmdet3d.registry import DATASETS, MODELS
     from mmengine.config import Config
     from mmengine.registry import init_default_scope
-    from mmengine.runner import load_checkpoint
+
+    from mvsdet.engine.checkpoints import load_checked
     cfg = Config.fromfile(config)
     if cfg_options:
         cfg.merge_from_dict(cfg_options)
     init_default_scope(cfg.get('default_scope', 'mmdet3d'))
     model = MODELS.build(cfg.model)
-    load_checkpoint(model, checkpoint, map_location='cpu')
+    load_checked(model, checkpoint, 'CKPT')  # another model's weights are an error, not noise
     model.eval()
     ds = DATASETS.build(cfg.test_dataloader.dataset)
     return model, ds

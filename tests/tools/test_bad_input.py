@@ -18,7 +18,7 @@ from mvsdet import geometry
 from mvsdet.data_tools import synthrooms
 from mvsdet.data_tools.arkitscenes import convert_arkitscenes
 from mvsdet.data_tools.scannet import convert_scannet
-from mvsdet.engine.checkpoints import check_checkpoint_fits, read_checkpoint
+from mvsdet.engine.checkpoints import check_checkpoint_fits, load_checked, read_checkpoint
 
 from ..data_tools.fixtures import make_arkitscenes, make_scannet
 
@@ -277,6 +277,18 @@ def test_imvoxelnet_checkpoint_does_not_fit_mvsdet(tmp_path):
     check_checkpoint_fits(mvs, plain, 'plain.pth', 'checkpoint')
     with pytest.raises(FileNotFoundError, match='checkpoint nope.pth'):
         read_checkpoint('nope.pth', 'checkpoint')
+    # load_checked (tools/diagnose_depth.py, tools/visualize.py): a release without the render
+    # head loads into the full model, every weight of it (a DDP "module." prefix too); another
+    # model's checkpoint is an error naming the file instead of random weights
+    torch.save(dict(state_dict={'module.' + k: v for k, v in plain['state_dict'].items()}),
+               tmp_path / 'plain.pth')
+    assert not all(torch.equal(mvs.state_dict()[k], v) for k, v in plain['state_dict'].items())
+    load_checked(mvs, str(tmp_path / 'plain.pth'), 'CKPT')
+    got = mvs.state_dict()
+    assert all(torch.equal(got[k], v) for k, v in plain['state_dict'].items())
+    torch.save(imv, tmp_path / 'imv.pth')
+    with pytest.raises(ValueError, match=r'CKPT .*imv\.pth does not fit .*missing keys'):
+        load_checked(mvs, str(tmp_path / 'imv.pth'), 'CKPT')
 
 
 # -- converters (B16-B19, missing scenes) ----------------------------------------------------------

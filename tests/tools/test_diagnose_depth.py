@@ -7,21 +7,64 @@ import sys
 ROOT = osp.dirname(osp.dirname(osp.dirname(osp.abspath(__file__))))
 
 
-def _run(root, *extra):
+def _tool():
+    sys.path.insert(0, osp.join(ROOT, 'tools'))
+    import diagnose_depth
+    return diagnose_depth
+
+
+def test_error_by_depth_bin_against_a_loop():
+    """The binned breakdown against a per-pixel loop: bin membership at the edges (a GT equal to
+    an edge belongs to the bin that starts there), shares, means, RMSE, empty bins."""
+    import torch
+    g = torch.Generator().manual_seed(3)
+    gt = torch.rand(500, generator=g) * 6
+    gt[:3] = torch.tensor([1.0, 2.0, 5.0])  # on the edges
+    pred = gt + torch.randn(500, generator=g) * (0.2 + 0.3 * gt)
+    edges = [1, 2, 3, 4, 5, 7, 9]  # [7, 9) and [9, inf) hold nothing
+    got = _tool().error_by_depth_bin(pred, gt, edges)
+    bounds = [0.0] + edges + [float('inf')]
+    total_sq = float(((pred - gt) ** 2).sum())
+    assert len(got) == len(edges) + 1
+    for b, row in enumerate(got):
+        lo, hi = bounds[b], bounds[b + 1]
+        members = [i for i in range(500) if lo <= float(gt[i]) < hi]
+        assert row['lo'] == lo and (row['hi'] is None if b == len(edges) else row['hi'] == hi)
+        assert abs(row['pixel_share'] - len(members) / 500) < 1e-12
+        sq = sum((float(pred[i]) - float(gt[i])) ** 2 for i in members)
+        assert abs(row['error_share'] - sq / total_sq) < 1e-6
+        if not members:
+            assert row['rmse'] is None and row['mean_gt'] is None and row['mean_pred'] is None
+            continue
+        assert abs(row['rmse'] - (sq / len(members)) ** 0.5) < 1e-5
+        assert abs(row['mean_gt'] - sum(float(gt[i]) for i in members) / len(members)) < 1e-5
+        assert abs(row['mean_pred'] - sum(float(pred[i]) for i in members) / len(members)) < 1e-5
+    assert got[1]['pixel_share'] > 0 and got[-1]['pixel_share'] == 0
+
+
+def _run(root, *extra, full=False):
     r = subprocess.run([sys.executable, osp.join(ROOT, 'tools/diagnose_depth.py'),
                         osp.join(ROOT, 'configs/mvsdet/mvsdet_tiny_synthrooms.py'), '--data-root',
                         root, '--ann-file', 'synthrooms_infos_tiny.pkl', '--scenes', '1', *extra],
                        capture_output=True, text=True, cwd=ROOT)
     assert r.returncode == 0, r.stderr[-3000:]
-    return json.loads(r.stdout.strip().splitlines()[-1])['mean']
+    out = json.loads(r.stdout.strip().splitlines()[-1])
+    return (out['mean'], out['depth_bins']) if full else out['mean']
 
 
 def test_diagnose_depth_reports_matching_and_constants(tiny_split):
     root, _ = tiny_split
-    base = _run(root)
+    base, bins = _run(root, full=True)
+    # the error breakdown covers every valid pixel and all of the network's squared error
+    assert len(bins) == 6 and bins[-1]['hi'] is None
+    assert abs(sum(b['pixel_share'] for b in bins) - 1) < 1e-9
+    assert abs(sum(b['error_share'] for b in bins) - 1) < 1e-9
+    pooled = sum(b['pixel_share'] * b['rmse'] ** 2 for b in bins if b['rmse'] is not None)
+    assert abs(pooled ** 0.5 - base['net_rmse']) < 1e-4  # one scene: pooled = its RMSE
     for k in ('covisible', 'rgb_within1', 'rgb_within1_seen', 'const_within1', 'net_within1'):
         assert 0 <= base[k] <= 1, k
     assert base['const_rmse'] > 0 and base['rgb_rmse'] > 0
+    assert base['net_mode_rmse'] > 0 and base['net_topk_rmse'] > 0
     # matching on another map / with more neighbours: own constant rows at that size
     other = _run(root, '--match-size', '60x80', '--neighbors', '3')
     assert 0 <= other['rgb_const_within1'] <= 1 and other['rgb_const_rmse'] > 0
@@ -32,3 +75,6 @@ def test_diagnose_depth_reports_matching_and_constants(tiny_split):
     r = subprocess.run([sys.executable, osp.join(ROOT, 'tools/diagnose_depth.py'), 'x.py',
                         '--match-size', '60by80'], capture_output=True, text=True, cwd=ROOT)
     assert r.returncode == 2 and '--match-size expects HxW' in r.stderr
+    r = subprocess.run([sys.executable, osp.join(ROOT, 'tools/diagnose_depth.py'), 'x.py',
+                        '--depth-bins', '3,2'], capture_output=True, text=True, cwd=ROOT)
+    assert r.returncode == 2 and '--depth-bins expects ascending edges' in r.stderr

@@ -76,6 +76,17 @@ def check_checkpoint_fits(model: torch.nn.Module, ckpt: dict, path: str, flag: s
                      + '; '.join(parts) + hint)
 
 
+def load_checked(model: torch.nn.Module, path: str, flag: str) -> dict:
+    """Load the checkpoint at ``path`` into ``model`` after :func:`check_checkpoint_fits` (so a
+    checkpoint of another model is an error naming it, not random weights; training-only modules
+    may be absent on either side). ``module.`` prefixes are stripped. -> the checkpoint dict."""
+    ckpt = read_checkpoint(path, flag)
+    check_checkpoint_fits(model, ckpt, path, flag)
+    state = {k: ckpt['state_dict'][orig] for k, orig in _strip(ckpt['state_dict']).items()}
+    getattr(model, 'module', model).load_state_dict(state, strict=False)
+    return ckpt
+
+
 def release_checkpoint(ckpt: dict, drop_training_only: bool = True, **meta) -> dict:
     """The part of a training checkpoint a release needs: the weights (``module.`` prefixes of a
     wrapped model removed; training-only modules dropped when ``drop_training_only``) and the
