@@ -23,7 +23,14 @@ map size or with more neighbours, against the best constant at that size).
 Where the network's depth error lies, pooled over the scenes' valid pixels, by GT depth in the
 bins that ``--depth-bins`` edges make (below the first and from the last edge on are bins too):
 each bin's share of the pixels and of the squared error, its mean GT and mean predicted depth,
-and its RMSE (``depth_bins`` in the JSON).
+and its RMSE (``depth_bins`` in the JSON). Per bin also: the network's and the raw-RGB cost's
+(unseen planes excluded; only without --match-size, at the same pixels) within-one-plane shares,
+so a bin's error reads as "matching cannot resolve it" or "the network does not use the match";
+and the pixels split by image texture (the mean RGB gradient magnitude over the pixel's footprint
+at full resolution, ``texture_at_pixels``) at the pooled median: the bin's low-texture share and
+its RMSE on the low- and the high-texture half; and the mean and RMSE of the most probable
+plane and of the top-k mean (net_mode_rmse / net_topk_rmse per bin), so a bin's bias reads as
+a wrong ranking or as the spread of the distribution pulling its expectation.
 Prints one table row per scene, the means and the bins; the last line is a JSON object.
 """
 import argparse
@@ -36,18 +43,24 @@ import torch
 ROOT = osp.dirname(osp.dirname(osp.abspath(__file__)))
 
 
-def error_by_depth_bin(pred: torch.Tensor, gt: torch.Tensor, edges) -> list:
+def error_by_depth_bin(pred: torch.Tensor, gt: torch.Tensor, edges, means=None) -> list:
     """pred, gt (P,) depths of valid pixels, edges ascending (E,) -> E + 1 dicts, one per GT bin
     [0, e_0), [e_0, e_1), ..., [e_{E-1}, inf) (lo, hi; hi None for the last): pixel share,
     share of the squared error, mean GT, mean prediction, RMSE (the last three None for an
-    empty bin)."""
+    empty bin). ``means``: optional {name: (P,) tensor}; each bin also gets the mean of each
+    over its pixels under that name (None for an empty bin)."""
     e = torch.as_tensor(list(edges), dtype=torch.float64)
     pred, gt = pred.double().flatten(), gt.double().flatten()
     sq = (pred - gt) ** 2
     which = torch.bucketize(gt, e, right=True)  # bin b holds e[b-1] <= gt < e[b]
     n = torch.bincount(which, minlength=len(e) + 1).double()
+    means = {k: v.double().flatten() for k, v in (means or {}).items()}
+    for k, v in means.items():
+        if v.shape != gt.shape:
+            raise ValueError(f'error_by_depth_bin: means[{k!r}] has {v.numel()} values, expected '
+                             f'one per pixel ({gt.numel()})')
     sums = [torch.zeros(len(e) + 1, dtype=torch.float64).index_add_(0, which, v)
-            for v in (sq, gt, pred)]
+            for v in (sq, gt, pred, *means.values())]
     total_n, total_sq = max(gt.numel(), 1), float(sq.sum())
     bounds = [0.0] + e.tolist() + [None]
     out = []
@@ -58,7 +71,28 @@ def error_by_depth_bin(pred: torch.Tensor, gt: torch.Tensor, edges) -> list:
                         mean_gt=float(sums[1][b]) / k if k else None,
                         mean_pred=float(sums[2][b]) / k if k else None,
                         rmse=(float(sums[0][b]) / k) ** 0.5 if k else None))
+        out[-1].update({name: float(sums[3 + j][b]) / k if k else None
+                        for j, name in enumerate(means)})
     return out
+
+
+def texture_at_pixels(imgs: torch.Tensor, size) -> torch.Tensor:
+    """imgs (N, C, H, W), size (h, w) with H, W multiples of h, w -> (N, h, w): the mean image
+    gradient magnitude (of the channel mean; forward differences, the last row / column
+    repeating the one before, so a linear ramp has the same gradient everywhere) over each
+    output pixel's (H / h) x (W / w) footprint. Taken at full resolution because the learned
+    features see texture finer than their own grid."""
+    import torch.nn.functional as F
+    g = imgs.float().mean(1)  # (N, H, W)
+    gx, gy = g[..., :, 1:] - g[..., :, :-1], g[..., 1:, :] - g[..., :-1, :]
+    gx = torch.cat([gx, gx[..., :, -1:]], -1)
+    gy = torch.cat([gy, gy[..., -1:, :]], -2)
+    mag = (gx.square() + gy.square()).sqrt()
+    H, W = mag.shape[-2:]
+    if H % size[0] or W % size[1]:
+        raise ValueError(f'texture_at_pixels: image {H}x{W} is not a multiple of the map '
+                         f'{size[0]}x{size[1]}')
+    return F.avg_pool2d(mag[:, None], (H // size[0], W // size[1]))[:, 0]
 
 
 def main(argv=None):
@@ -120,6 +154,8 @@ def main(argv=None):
                        num_neighbors=a.neighbors or neck.num_neighbors)
     planes = neck.planes
     rows, net_pred, net_gt = [], [], []
+    # (P,) per scene, pooled at the end
+    per_pixel = dict(net_within1=[], rgb_within1_seen=[], tex=[], mode=[], topk=[])
     for i in range(min(a.scenes, len(ds))):
         batch = model.data_preprocessor(pseudo_collate([ds[i]]), False)
         x = batch['inputs']
@@ -168,6 +204,14 @@ def main(argv=None):
             topk_depth = (w_k * out['topk_depth']).sum(1)
             net_pred.append(out['depth'][valid])
             net_gt.append(dv)
+            per_pixel['mode'].append(mode_depth[valid])
+            per_pixel['topk'].append(topk_depth[valid])
+            per_pixel['net_within1'].append(
+                ((out['prob'].argmax(1) - gt_plane).abs() <= 1)[valid].double())
+            if match_size is None:  # the raw cost at the network's own pixels
+                per_pixel['rgb_within1_seen'].append(
+                    ((seen_only.argmin(1) - gt_plane).abs() <= 1)[valid].double())
+            per_pixel['tex'].append(texture_at_pixels(imgs, (h, w))[valid])
             row = dict(scene=ds[i]['data_samples'].metainfo['scene_id'],
                        covisible=float(seen[valid].float().mean()),
                        rgb_within1=within1(score.argmin(1), gt_plane_m, valid_m),
@@ -192,16 +236,39 @@ def main(argv=None):
     keys = [k for k in rows[0] if k != 'scene']
     mean = {k: sum(r[k] for r in rows) / len(rows) for k in keys}
     print('mean: ' + ' '.join(f'{k}={v:.3f}' for k, v in mean.items()))
-    bins = error_by_depth_bin(torch.cat(net_pred), torch.cat(net_gt), edges)
-    print('network depth error by GT depth (m), all scenes\' valid pixels pooled:')
+    pred, gt = torch.cat(net_pred), torch.cat(net_gt)
+    tex = torch.cat(per_pixel.pop('tex'))
+    others = {k: torch.cat(per_pixel.pop(k)) for k in ('mode', 'topk')}
+    threshold = float(tex.median())
+    low = tex < threshold
+    means = {k: torch.cat(v) for k, v in per_pixel.items() if v}
+    bins = error_by_depth_bin(pred, gt, edges, dict(means, low_texture=low.double()))
+    for half, sel in (('low', low), ('high', ~low)):
+        for b, sub in zip(bins, error_by_depth_bin(pred[sel], gt[sel], edges)):
+            b[f'rmse_{half}_texture'] = sub['rmse']
+    for name, other in others.items():  # the same pixels, another summary of the distribution
+        for b, sub in zip(bins, error_by_depth_bin(other, gt, edges)):
+            b.update({f'rmse_{name}': sub['rmse'], f'mean_{name}': sub['mean_pred']})
+    print('network depth error by GT depth (m), all scenes\' valid pixels pooled '
+          f'(low texture: below the median gradient {threshold:.4f}):')
     for b in bins:
         stats = (f'mean GT {b["mean_gt"]:.2f}, mean predicted {b["mean_pred"]:.2f}, '
                  f'RMSE {b["rmse"]:.3f}' if b['rmse'] is not None else 'no pixels')
+        if b['rmse'] is not None:
+            stats += (f' (most probable plane: mean {b["mean_mode"]:.2f}, RMSE '
+                      f'{b["rmse_mode"]:.3f}; top-k mean: {b["mean_topk"]:.2f}, '
+                      f'{b["rmse_topk"]:.3f})')
+            stats += f'; within one plane: network {b["net_within1"]:.3f}'
+            if 'rgb_within1_seen' in b:
+                stats += f', raw RGB (seen planes) {b["rgb_within1_seen"]:.3f}'
+            stats += f'; low texture {b["low_texture"]:.3f}, RMSE low / high ' + ' / '.join(
+                '-' if b[k] is None else f'{b[k]:.3f}'
+                for k in ('rmse_low_texture', 'rmse_high_texture'))
         hi = 'inf' if b['hi'] is None else f'{b["hi"]:g}'
         print(f'  [{b["lo"]:g}, {hi}): pixels {b["pixel_share"]:.3f}, squared error '
               f'{b["error_share"]:.3f}, {stats}')
-    print(json.dumps(dict(mean=mean, rows=rows, depth_bins=bins, config=a.config,
-                          checkpoint=a.checkpoint)))
+    print(json.dumps(dict(mean=mean, rows=rows, depth_bins=bins, texture_threshold=threshold,
+                          config=a.config, checkpoint=a.checkpoint)))
     return 0
 
 

@@ -4,6 +4,8 @@ import os.path as osp
 import subprocess
 import sys
 
+import pytest
+
 ROOT = osp.dirname(osp.dirname(osp.dirname(osp.abspath(__file__))))
 
 
@@ -40,6 +42,49 @@ def test_error_by_depth_bin_against_a_loop():
         assert abs(row['mean_gt'] - sum(float(gt[i]) for i in members) / len(members)) < 1e-5
         assert abs(row['mean_pred'] - sum(float(pred[i]) for i in members) / len(members)) < 1e-5
     assert got[1]['pixel_share'] > 0 and got[-1]['pixel_share'] == 0
+    # per-bin means of per-pixel values, against the same loop
+    flag = (torch.rand(500, generator=g) < 0.3).double()
+    with_means = _tool().error_by_depth_bin(pred, gt, edges, dict(flag=flag, gt_again=gt))
+    for b, row in enumerate(with_means):
+        lo, hi = bounds[b], bounds[b + 1]
+        members = [i for i in range(500) if lo <= float(gt[i]) < hi]
+        assert {k: row[k] for k in got[b]} == got[b]  # the rest is unchanged
+        if not members:
+            assert row['flag'] is None and row['gt_again'] is None
+            continue
+        assert abs(row['flag'] - sum(float(flag[i]) for i in members) / len(members)) < 1e-12
+        assert abs(row['gt_again'] - row['mean_gt']) < 1e-9
+    with pytest.raises(ValueError, match=r"means\['flag'\] has 499 values"):
+        _tool().error_by_depth_bin(pred, gt, edges, dict(flag=flag[:-1]))
+
+
+def test_texture_at_pixels_closed_form_and_loop():
+    """A linear ramp has its slope everywhere, a flat image none; a random image against a loop
+    over each output pixel's footprint."""
+    import torch
+    tex = _tool().texture_at_pixels
+    H, W = 8, 12
+    x = torch.arange(W, dtype=torch.float64).view(1, 1, 1, W).expand(2, 3, H, W)
+    y = torch.arange(H, dtype=torch.float64).view(1, 1, H, 1).expand(2, 3, H, W)
+    ramp = 0.3 * x - 0.4 * y  # gradient (0.3, -0.4): magnitude 0.5
+    assert torch.allclose(tex(ramp, (2, 3)), torch.full((2, 2, 3), 0.5))
+    assert tex(torch.full((1, 3, H, W), 0.7), (4, 4)).abs().max() == 0
+    g = torch.Generator().manual_seed(5)
+    img = torch.rand(1, 3, H, W, generator=g)
+    got = tex(img, (2, 3))
+    m = img.mean(1)[0]
+    for r in range(2):
+        for c in range(3):
+            vals = []
+            for i in range(4 * r, 4 * r + 4):
+                for j in range(4 * c, 4 * c + 4):
+                    jj, ii = min(j, W - 2), min(i, H - 2)  # the last difference repeats
+                    gx = float(m[i, jj + 1] - m[i, jj])
+                    gy = float(m[ii + 1, j] - m[ii, j])
+                    vals.append((gx * gx + gy * gy) ** 0.5)
+            assert abs(float(got[0, r, c]) - sum(vals) / len(vals)) < 1e-5
+    with pytest.raises(ValueError, match='not a multiple'):
+        tex(img, (3, 5))
 
 
 def _run(root, *extra, full=False):
@@ -61,12 +106,28 @@ def test_diagnose_depth_reports_matching_and_constants(tiny_split):
     assert abs(sum(b['error_share'] for b in bins) - 1) < 1e-9
     pooled = sum(b['pixel_share'] * b['rmse'] ** 2 for b in bins if b['rmse'] is not None)
     assert abs(pooled ** 0.5 - base['net_rmse']) < 1e-4  # one scene: pooled = its RMSE
+    # per bin: within-one-plane shares and the texture halves pool back to the scene's figures
+    for k in ('net_within1', 'rgb_within1_seen'):
+        pooled = sum(b['pixel_share'] * b[k] for b in bins if b['rmse'] is not None)
+        assert abs(pooled - base[k]) < 1e-6, k
+    for k in ('mode', 'topk'):  # the other summaries' bins pool back to their scene RMSE
+        pooled = sum(b['pixel_share'] * b[f'rmse_{k}'] ** 2 for b in bins if b['rmse'] is not None)
+        assert abs(pooled ** 0.5 - base[f'net_{k}_rmse']) < 1e-4, k
+    low = sum(b['pixel_share'] * b['low_texture'] for b in bins if b['rmse'] is not None)
+    assert 0.3 < low <= 0.5  # below the median
+    for b in bins:
+        if b['rmse'] is None:
+            continue
+        parts = [(b['low_texture'], b['rmse_low_texture']),
+                 (1 - b['low_texture'], b['rmse_high_texture'])]
+        assert abs(sum(s * r ** 2 for s, r in parts if r is not None) - b['rmse'] ** 2) < 1e-6
     for k in ('covisible', 'rgb_within1', 'rgb_within1_seen', 'const_within1', 'net_within1'):
         assert 0 <= base[k] <= 1, k
     assert base['const_rmse'] > 0 and base['rgb_rmse'] > 0
     assert base['net_mode_rmse'] > 0 and base['net_topk_rmse'] > 0
     # matching on another map / with more neighbours: own constant rows at that size
-    other = _run(root, '--match-size', '60x80', '--neighbors', '3')
+    other, other_bins = _run(root, '--match-size', '60x80', '--neighbors', '3', full=True)
+    assert all('rgb_within1_seen' not in b for b in other_bins)  # not at the network's pixels
     assert 0 <= other['rgb_const_within1'] <= 1 and other['rgb_const_rmse'] > 0
     # the network rows do not change (the untrained net is seeded); the constant at 60x80 is
     # the same scene's depth spread sampled finer
