@@ -2,7 +2,8 @@
 backward and the optimizer step, on fixed batches of the train split.
 
     python tools/profile_train_iter.py [CONFIG] [--data-root data/synthrooms] [--batches 5]
-        [--repeats 2] [--threads 2] [--ops N] [--work-dir DIR] [--cfg-options k=v ...]
+        [--repeats 2] [--threads 2] [--ops N] [--ceiling] [--work-dir DIR]
+        [--cfg-options k=v ...]
 
 The first batch warms up and is not timed; the others are run ``--repeats`` times (the weights
 move: it is a training step). The render head's loss is called through ``loss``, not
@@ -13,6 +14,12 @@ a quiet machine: another process on the cores changes every figure.
 (by name and input shapes, forward and backward alike) with the most self CPU time per
 iteration: which convolution, which sampling, which copy. The profiler's own overhead makes the
 phase times a few per cent higher than without it.
+
+``--ceiling`` first measures what dense fp32 arithmetic reaches on this machine with the same
+threads (``ceiling``): a 2048 x 2048 matrix product, and one 3x3x3 convolution of the 3D neck's
+shape (32 channels over the 40x40x16 voxel grid, forward and forward + backward), in
+multiply-accumulates per second. Set beside the step's convolution time, it says whether a
+faster kernel could still help or only a smaller model.
 """
 import argparse
 import json
@@ -26,6 +33,47 @@ from mmengine.config import DictAction
 ROOT = osp.dirname(osp.dirname(osp.abspath(__file__)))
 
 
+def ceiling_cases():
+    """-> [(name, run, macs)]: ``run()`` does the work once, ``macs`` its multiply-accumulates
+    (one per weight use: GEMM n^3; a convolution outputs x C_in x kernel volume; forward +
+    backward 3x the forward: the input and the weight gradient each cost one forward)."""
+    import torch
+    g = torch.Generator().manual_seed(0)
+    n = 2048
+    a, b = torch.randn(n, n, generator=g), torch.randn(n, n, generator=g)
+    conv = torch.nn.Conv3d(32, 32, 3, padding=1)
+    x = torch.randn(1, 32, 40, 40, 16, generator=g)  # (B, C, X, Y, Z), the 3D neck's layout
+    xg = x.clone().requires_grad_(True)
+    conv_macs = 40 * 40 * 16 * 32 * 32 * 27
+
+    def fwd():
+        with torch.no_grad():
+            conv(x)
+
+    def fwd_bwd():
+        conv(xg).sum().backward()
+    return [('gemm_2048_fp32', lambda: a @ b, n ** 3),
+            ('conv3d_32ch_3x3x3_40x40x16_forward', fwd, conv_macs),
+            ('conv3d_32ch_3x3x3_40x40x16_forward_backward', fwd_bwd, 3 * conv_macs)]
+
+
+def ceiling(repeats: int = 5) -> dict:
+    """The rate of each of ``ceiling_cases`` on the current threads: {name: dict(macs, s,
+    gmac_per_s)}, s the median of ``repeats`` runs after 2 warm-ups."""
+    out = {}
+    for name, run, macs in ceiling_cases():
+        for _ in range(2):
+            run()
+        ts = []
+        for _ in range(repeats):
+            t = time.perf_counter()
+            run()
+            ts.append(time.perf_counter() - t)
+        s = sorted(ts)[len(ts) // 2]
+        out[name] = dict(macs=macs, s=s, gmac_per_s=macs / s / 1e9)
+    return out
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument('config', nargs='?', default='configs/mvsdet/mvsdet_tiny_synthrooms.py')
@@ -35,6 +83,8 @@ def main(argv=None):
     p.add_argument('--threads', type=int, default=2)
     p.add_argument('--ops', type=int, default=0, metavar='N',
                    help='list the N operators with the most self CPU time (torch.profiler)')
+    p.add_argument('--ceiling', action='store_true',
+                   help='first measure this machine\'s fp32 GEMM / 3D-convolution rate')
     p.add_argument('--work-dir', default=osp.join(ROOT, 'work_dirs', 'profile'))
     p.add_argument('--cfg-options', nargs='+', action=DictAction, metavar='KEY=VALUE')
     a = p.parse_args(argv)
@@ -46,6 +96,7 @@ def main(argv=None):
     from mmengine.config import Config
     from mmengine.runner import Runner
     torch.set_num_threads(a.threads)
+    peak = ceiling() if a.ceiling else None  # before the model, on an idle process
     cfg = Config.fromfile(a.config if osp.isabs(a.config) else osp.join(ROOT, a.config))
     if a.cfg_options:
         cfg.merge_from_dict(a.cfg_options)
@@ -130,9 +181,13 @@ def main(argv=None):
         for o in ops:
             shapes = ', '.join(str(tuple(x)) for x in o['input_shapes'] if x)
             print(f'  {o["self_s"]:7.3f} s  {o["calls"]:6.1f} calls  {o["op"]:<32s} {shapes}')
+    if peak:
+        print('this machine, dense fp32 (G multiply-accumulates/s): ' + ', '.join(
+            f'{k} {v["gmac_per_s"]:.1f}' for k, v in peak.items()))
     print(json.dumps(dict(config=a.config, threads=a.threads, iters=n, data_s=data_s,
                           total_s=total, **{f'{k}_s': v for k, v in phases.items()},
-                          forward_modules_s=modules, **({'ops': ops} if a.ops else {}))))
+                          forward_modules_s=modules, **({'ops': ops} if a.ops else {}),
+                          **({'ceiling': peak} if peak else {}))))
     return 0
 
 

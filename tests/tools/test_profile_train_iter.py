@@ -45,6 +45,25 @@ def test_profile_reports_phases_and_modules(tiny_split, tmp_path, capsys):
     assert any(o['input_shapes'] for o in ops)
 
 
+def test_ceiling_counts_macs_as_torch_does():
+    """Each ceiling case's multiply-accumulates against torch's own FLOP counter (2 FLOPs per
+    multiply-accumulate; backward included), and the measured rates are finite and positive."""
+    from torch.utils.flop_counter import FlopCounterMode
+    for name, run, macs in _tool().ceiling_cases():
+        with FlopCounterMode(display=False) as counter:
+            run()
+        assert counter.get_total_flops() == 2 * macs, name
+    threads = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        got = _tool().ceiling(repeats=1)
+    finally:
+        torch.set_num_threads(threads)
+    assert [k for k in got] == [c[0] for c in _tool().ceiling_cases()]
+    for v in got.values():
+        assert v['s'] > 0 and abs(v['gmac_per_s'] - v['macs'] / v['s'] / 1e9) < 1e-9
+
+
 def test_profile_rejects_negative_ops(tmp_path):
     with pytest.raises(SystemExit, match='--ops >= 0'):
         _tool().main(['--data-root', str(tmp_path), '--ops', '-1'])
