@@ -23,14 +23,19 @@ map size or with more neighbours, against the best constant at that size).
 Where the network's depth error lies, pooled over the scenes' valid pixels, by GT depth in the
 bins that ``--depth-bins`` edges make (below the first and from the last edge on are bins too):
 each bin's share of the pixels and of the squared error, its mean GT and mean predicted depth,
-and its RMSE (``depth_bins`` in the JSON). Per bin also: the network's and the raw-RGB cost's
-(unseen planes excluded; only without --match-size, at the same pixels) within-one-plane shares,
-so a bin's error reads as "matching cannot resolve it" or "the network does not use the match";
-and the pixels split by image texture (the mean RGB gradient magnitude over the pixel's footprint
-at full resolution, ``texture_at_pixels``) at the pooled median: the bin's low-texture share and
-its RMSE on the low- and the high-texture half; and the mean and RMSE of the most probable
-plane and of the top-k mean (net_mode_rmse / net_topk_rmse per bin), so a bin's bias reads as
-a wrong ranking or as the spread of the distribution pulling its expectation.
+and its RMSE (``depth_bins`` in the JSON). Per bin also:
+  - the network's and the raw-RGB cost's within-one-plane shares (the latter with unseen planes
+    excluded, and only without --match-size / --neighbors, at the same pixels): a bin's error
+    reads as "matching cannot resolve it" or "the network does not use the match";
+  - the mean and RMSE of the most probable plane and of the top-k mean (net_mode_rmse /
+    net_topk_rmse per bin): a bias reads as a wrong ranking or as the spread of the
+    distribution pulling its expectation;
+  - the pixels split at the pooled median of their image texture (the mean RGB gradient
+    magnitude over the pixel's footprint at full resolution, ``texture_at_pixels``): the bin's
+    low-texture share and its RMSE on the low- and the high-texture half.
+The raw-RGB matching gets its own breakdown at its map size and neighbours (``rgb_depth_bins``:
+its argmin plane's RMSE, as rgb_rmse, and rgb_within1 / rgb_within1_seen per GT bin), so
+--match-size / --neighbors show which depths a finer map or more views would resolve.
 Prints one table row per scene, the means and the bins; the last line is a JSON object.
 """
 import argparse
@@ -74,6 +79,10 @@ def error_by_depth_bin(pred: torch.Tensor, gt: torch.Tensor, edges, means=None) 
         out[-1].update({name: float(sums[3 + j][b]) / k if k else None
                         for j, name in enumerate(means)})
     return out
+
+
+def _bin_label(b: dict) -> str:
+    return f'[{b["lo"]:g}, ' + ('inf)' if b['hi'] is None else f'{b["hi"]:g})')
 
 
 def texture_at_pixels(imgs: torch.Tensor, size) -> torch.Tensor:
@@ -156,6 +165,7 @@ def main(argv=None):
     rows, net_pred, net_gt = [], [], []
     # (P,) per scene, pooled at the end
     per_pixel = dict(net_within1=[], rgb_within1_seen=[], tex=[], mode=[], topk=[])
+    rgb_pixels = dict(pred=[], gt=[], ok=[], ok_seen=[])  # raw RGB at its own size
     for i in range(min(a.scenes, len(ds))):
         batch = model.data_preprocessor(pseudo_collate([ds[i]]), False)
         x = batch['inputs']
@@ -208,9 +218,13 @@ def main(argv=None):
             per_pixel['topk'].append(topk_depth[valid])
             per_pixel['net_within1'].append(
                 ((out['prob'].argmax(1) - gt_plane).abs() <= 1)[valid].double())
-            if match_size is None:  # the raw cost at the network's own pixels
-                per_pixel['rgb_within1_seen'].append(
-                    ((seen_only.argmin(1) - gt_plane).abs() <= 1)[valid].double())
+            rgb_ok = ((seen_only.argmin(1) - gt_plane_m).abs() <= 1)[valid_m].double()
+            if match_size is None and a.neighbors is None:  # at the network's own pixels
+                per_pixel['rgb_within1_seen'].append(rgb_ok)
+            rgb_pixels['pred'].append(planes[score.argmin(1)][valid_m])  # as rgb_rmse
+            rgb_pixels['gt'].append(dv_m)
+            rgb_pixels['ok'].append(((score.argmin(1) - gt_plane_m).abs() <= 1)[valid_m].double())
+            rgb_pixels['ok_seen'].append(rgb_ok)
             per_pixel['tex'].append(texture_at_pixels(imgs, (h, w))[valid])
             row = dict(scene=ds[i]['data_samples'].metainfo['scene_id'],
                        covisible=float(seen[valid].float().mean()),
@@ -264,11 +278,17 @@ def main(argv=None):
             stats += f'; low texture {b["low_texture"]:.3f}, RMSE low / high ' + ' / '.join(
                 '-' if b[k] is None else f'{b[k]:.3f}'
                 for k in ('rmse_low_texture', 'rmse_high_texture'))
-        hi = 'inf' if b['hi'] is None else f'{b["hi"]:g}'
-        print(f'  [{b["lo"]:g}, {hi}): pixels {b["pixel_share"]:.3f}, squared error '
+        print(f'  {_bin_label(b)}: pixels {b["pixel_share"]:.3f}, squared error '
               f'{b["error_share"]:.3f}, {stats}')
+    rgb_bins = error_by_depth_bin(torch.cat(rgb_pixels['pred']), torch.cat(rgb_pixels['gt']),
+                                  edges, dict(rgb_within1=torch.cat(rgb_pixels['ok']),
+                                              rgb_within1_seen=torch.cat(rgb_pixels['ok_seen'])))
+    print(f'raw-RGB matching ({hm}x{wm}, {rgb_neck.num_neighbors} neighbours; unseen planes '
+          'excluded) by GT depth: ' + ', '.join(
+              f'{_bin_label(b)} within one plane {b["rgb_within1_seen"]:.3f}, argmin RMSE '
+              f'{b["rmse"]:.3f}' for b in rgb_bins if b['rmse'] is not None))
     print(json.dumps(dict(mean=mean, rows=rows, depth_bins=bins, texture_threshold=threshold,
-                          config=a.config, checkpoint=a.checkpoint)))
+                          rgb_depth_bins=rgb_bins, config=a.config, checkpoint=a.checkpoint)))
     return 0
 
 

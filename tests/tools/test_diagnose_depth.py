@@ -87,19 +87,21 @@ def test_texture_at_pixels_closed_form_and_loop():
         tex(img, (3, 5))
 
 
-def _run(root, *extra, full=False):
+def _run(root, *extra, full=False, rgb=False):
     r = subprocess.run([sys.executable, osp.join(ROOT, 'tools/diagnose_depth.py'),
                         osp.join(ROOT, 'configs/mvsdet/mvsdet_tiny_synthrooms.py'), '--data-root',
                         root, '--ann-file', 'synthrooms_infos_tiny.pkl', '--scenes', '1', *extra],
                        capture_output=True, text=True, cwd=ROOT)
     assert r.returncode == 0, r.stderr[-3000:]
     out = json.loads(r.stdout.strip().splitlines()[-1])
+    if rgb:
+        return out['mean'], out['depth_bins'], out['rgb_depth_bins']
     return (out['mean'], out['depth_bins']) if full else out['mean']
 
 
 def test_diagnose_depth_reports_matching_and_constants(tiny_split):
     root, _ = tiny_split
-    base, bins = _run(root, full=True)
+    base, bins, rgb_bins = _run(root, rgb=True)
     # the error breakdown covers every valid pixel and all of the network's squared error
     assert len(bins) == 6 and bins[-1]['hi'] is None
     assert abs(sum(b['pixel_share'] for b in bins) - 1) < 1e-9
@@ -113,6 +115,12 @@ def test_diagnose_depth_reports_matching_and_constants(tiny_split):
     for k in ('mode', 'topk'):  # the other summaries' bins pool back to their scene RMSE
         pooled = sum(b['pixel_share'] * b[f'rmse_{k}'] ** 2 for b in bins if b['rmse'] is not None)
         assert abs(pooled ** 0.5 - base[f'net_{k}_rmse']) < 1e-4, k
+    # raw RGB at its own pixels: here the network's, so its bins are the same pixels
+    for b, r in zip(bins, rgb_bins):
+        assert r['pixel_share'] == b['pixel_share'] and r.get('rgb_within1_seen') == b.get(
+            'rgb_within1_seen')
+    pooled = sum(r['pixel_share'] * r['rmse'] ** 2 for r in rgb_bins if r['rmse'] is not None)
+    assert abs(pooled ** 0.5 - base['rgb_rmse']) < 1e-4  # rgb_rmse is the argmin plane's too
     low = sum(b['pixel_share'] * b['low_texture'] for b in bins if b['rmse'] is not None)
     assert 0.3 < low <= 0.5  # below the median
     for b in bins:
@@ -126,8 +134,16 @@ def test_diagnose_depth_reports_matching_and_constants(tiny_split):
     assert base['const_rmse'] > 0 and base['rgb_rmse'] > 0
     assert base['net_mode_rmse'] > 0 and base['net_topk_rmse'] > 0
     # matching on another map / with more neighbours: own constant rows at that size
-    other, other_bins = _run(root, '--match-size', '60x80', '--neighbors', '3', full=True)
+    other, other_bins, other_rgb = _run(root, '--match-size', '60x80', '--neighbors', '3',
+                                        rgb=True)
     assert all('rgb_within1_seen' not in b for b in other_bins)  # not at the network's pixels
+    pooled = sum(r['pixel_share'] * r['rgb_within1_seen'] for r in other_rgb
+                 if r['rmse'] is not None)
+    assert abs(pooled - other['rgb_within1_seen']) < 1e-6  # one scene: pooled = its share
+    pooled = sum(r['pixel_share'] * r['rgb_within1'] for r in other_rgb if r['rmse'] is not None)
+    assert abs(pooled - other['rgb_within1']) < 1e-6
+    pooled = sum(r['pixel_share'] * r['rmse'] ** 2 for r in other_rgb if r['rmse'] is not None)
+    assert abs(pooled ** 0.5 - other['rgb_rmse']) < 1e-4
     assert 0 <= other['rgb_const_within1'] <= 1 and other['rgb_const_rmse'] > 0
     # the network rows do not change (the untrained net is seeded); the constant at 60x80 is
     # the same scene's depth spread sampled finer
