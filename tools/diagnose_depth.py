@@ -163,9 +163,9 @@ def main(argv=None):
                        num_neighbors=a.neighbors or neck.num_neighbors)
     planes = neck.planes
     rows, net_pred, net_gt = [], [], []
-    # (P,) per scene, pooled at the end
-    per_pixel = dict(net_within1=[], rgb_within1_seen=[], tex=[], mode=[], topk=[])
-    rgb_pixels = dict(pred=[], gt=[], ok=[], ok_seen=[])  # raw RGB at its own size
+    # (P,) per scene, pooled at the end: at the network's pixels, and raw RGB's at its own size
+    per_pixel = dict(net_within1=[], tex=[], mode=[], topk=[])
+    rgb_pixels = dict(pred=[], gt=[], ok=[], ok_seen=[])
     for i in range(min(a.scenes, len(ds))):
         batch = model.data_preprocessor(pseudo_collate([ds[i]]), False)
         x = batch['inputs']
@@ -204,37 +204,39 @@ def main(argv=None):
             score = cost.mean(1)  # (N, M, hm, wm): what the regulariser receives
             seen_only = torch.where(vis[:, 0] > 0, score, torch.full_like(score, float('inf')))
 
+            def near(plane, ref=gt_plane, mask=valid):  # (P,) 1 where within one plane of GT
+                return ((plane - ref).abs() <= 1)[mask].float()
+
             def within1(plane, ref=gt_plane, mask=valid):
-                return float(((plane - ref).abs() <= 1)[mask].float().mean())
+                return float(near(plane, ref, mask).mean())
             dv, dv_m = gt[valid], gt_m[valid_m]
+            net_plane = out['prob'].argmax(1)
+            rgb_plane, rgb_plane_seen = score.argmin(1), seen_only.argmin(1)
+            net_ok = near(net_plane)
+            rgb_ok, rgb_ok_seen = (near(rgb_plane, gt_plane_m, valid_m),
+                                   near(rgb_plane_seen, gt_plane_m, valid_m))
+            rgb_depth = planes[rgb_plane][valid_m]
             # the distribution's other summaries: its most probable plane (with that plane's
             # offset) and the mean of its top-k proposals renormalised over the k
-            mode_depth = out['plane_depth'].gather(1, out['prob'].argmax(1, keepdim=True))[:, 0]
+            mode_depth = out['plane_depth'].gather(1, net_plane[:, None])[:, 0]
             w_k = out['topk_score'] / out['topk_score'].sum(1, keepdim=True)
             topk_depth = (w_k * out['topk_depth']).sum(1)
             net_pred.append(out['depth'][valid])
             net_gt.append(dv)
             per_pixel['mode'].append(mode_depth[valid])
             per_pixel['topk'].append(topk_depth[valid])
-            per_pixel['net_within1'].append(
-                ((out['prob'].argmax(1) - gt_plane).abs() <= 1)[valid].double())
-            rgb_ok = ((seen_only.argmin(1) - gt_plane_m).abs() <= 1)[valid_m].double()
-            if match_size is None and a.neighbors is None:  # at the network's own pixels
-                per_pixel['rgb_within1_seen'].append(rgb_ok)
-            rgb_pixels['pred'].append(planes[score.argmin(1)][valid_m])  # as rgb_rmse
-            rgb_pixels['gt'].append(dv_m)
-            rgb_pixels['ok'].append(((score.argmin(1) - gt_plane_m).abs() <= 1)[valid_m].double())
-            rgb_pixels['ok_seen'].append(rgb_ok)
+            per_pixel['net_within1'].append(net_ok)
             per_pixel['tex'].append(texture_at_pixels(imgs, (h, w))[valid])
+            for k, v in dict(pred=rgb_depth, gt=dv_m, ok=rgb_ok, ok_seen=rgb_ok_seen).items():
+                rgb_pixels[k].append(v)
             row = dict(scene=ds[i]['data_samples'].metainfo['scene_id'],
                        covisible=float(seen[valid].float().mean()),
-                       rgb_within1=within1(score.argmin(1), gt_plane_m, valid_m),
-                       rgb_within1_seen=within1(seen_only.argmin(1), gt_plane_m, valid_m),
+                       rgb_within1=float(rgb_ok.mean()),
+                       rgb_within1_seen=float(rgb_ok_seen.mean()),
                        const_within1=max(within1(torch.full_like(gt_plane, m))
                                          for m in range(len(planes))),
-                       net_within1=within1(out['prob'].argmax(1)),
-                       rgb_rmse=float((planes[score.argmin(1)][valid_m] - dv_m).square().mean()
-                                      .sqrt()),
+                       net_within1=float(net_ok.mean()),
+                       rgb_rmse=float((rgb_depth - dv_m).square().mean().sqrt()),
                        net_rmse=float((out['depth'][valid] - dv).square().mean().sqrt()),
                        net_mode_rmse=float((mode_depth[valid] - dv).square().mean().sqrt()),
                        net_topk_rmse=float((topk_depth[valid] - dv).square().mean().sqrt()),
@@ -251,17 +253,19 @@ def main(argv=None):
     mean = {k: sum(r[k] for r in rows) / len(rows) for k in keys}
     print('mean: ' + ' '.join(f'{k}={v:.3f}' for k, v in mean.items()))
     pred, gt = torch.cat(net_pred), torch.cat(net_gt)
-    tex = torch.cat(per_pixel.pop('tex'))
-    others = {k: torch.cat(per_pixel.pop(k)) for k in ('mode', 'topk')}
-    threshold = float(tex.median())
-    low = tex < threshold
-    means = {k: torch.cat(v) for k, v in per_pixel.items() if v}
-    bins = error_by_depth_bin(pred, gt, edges, dict(means, low_texture=low.double()))
+    pooled = {k: torch.cat(v) for k, v in per_pixel.items()}
+    rgb_pooled = {k: torch.cat(v) for k, v in rgb_pixels.items()}
+    threshold = float(pooled['tex'].median())
+    low = pooled['tex'] < threshold
+    means = dict(net_within1=pooled['net_within1'], low_texture=low)
+    if match_size is None and a.neighbors is None:  # raw RGB at the network's own pixels
+        means['rgb_within1_seen'] = rgb_pooled['ok_seen']
+    bins = error_by_depth_bin(pred, gt, edges, means)
     for half, sel in (('low', low), ('high', ~low)):
         for b, sub in zip(bins, error_by_depth_bin(pred[sel], gt[sel], edges)):
             b[f'rmse_{half}_texture'] = sub['rmse']
-    for name, other in others.items():  # the same pixels, another summary of the distribution
-        for b, sub in zip(bins, error_by_depth_bin(other, gt, edges)):
+    for name in ('mode', 'topk'):  # the same pixels, another summary of the distribution
+        for b, sub in zip(bins, error_by_depth_bin(pooled[name], gt, edges)):
             b.update({f'rmse_{name}': sub['rmse'], f'mean_{name}': sub['mean_pred']})
     print('network depth error by GT depth (m), all scenes\' valid pixels pooled '
           f'(low texture: below the median gradient {threshold:.4f}):')
@@ -280,9 +284,9 @@ def main(argv=None):
                 for k in ('rmse_low_texture', 'rmse_high_texture'))
         print(f'  {_bin_label(b)}: pixels {b["pixel_share"]:.3f}, squared error '
               f'{b["error_share"]:.3f}, {stats}')
-    rgb_bins = error_by_depth_bin(torch.cat(rgb_pixels['pred']), torch.cat(rgb_pixels['gt']),
-                                  edges, dict(rgb_within1=torch.cat(rgb_pixels['ok']),
-                                              rgb_within1_seen=torch.cat(rgb_pixels['ok_seen'])))
+    rgb_bins = error_by_depth_bin(rgb_pooled['pred'], rgb_pooled['gt'], edges,
+                                  dict(rgb_within1=rgb_pooled['ok'],
+                                       rgb_within1_seen=rgb_pooled['ok_seen']))
     print(f'raw-RGB matching ({hm}x{wm}, {rgb_neck.num_neighbors} neighbours; unseen planes '
           'excluded) by GT depth: ' + ', '.join(
               f'{_bin_label(b)} within one plane {b["rgb_within1_seen"]:.3f}, argmin RMSE '
