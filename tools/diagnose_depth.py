@@ -1,7 +1,8 @@
 """Why does MVSNeck's depth learn so little? Measures, on val scenes, what limits plane sweeping.
 
     python tools/diagnose_depth.py CONFIG [CKPT] [--data-root data/synthrooms] [--scenes 10]
-                                   [--match-size HxW] [--neighbors S] [--depth-bins 1,2,3,4,5]
+                                   [--match-size HxW] [--neighbors S | --neighbor-ranks R1,R2]
+                                   [--depth-bins 1,2,3,4,5]
 
 Per scene (views as the config's test pipeline picks them, depth at the feature map's size):
   covisible      share of pixels whose GT surface point is seen by at least one of the 2 nearest
@@ -18,15 +19,17 @@ Per scene (views as the config's test pipeline picks them, depth at the feature 
   net_mode_rmse / net_topk_rmse   the RMSE of the network's most probable plane (its depth with
                  offset) and of its top-k proposals' mean (scores renormalised over the k):
                  how much of net_rmse is the spread of the distribution rather than its ranking.
---match-size / --neighbors change only the raw-RGB rows (rgb_*, rgb_const_*: matching on another
-map size or with more neighbours, against the best constant at that size).
+--match-size / --neighbors / --neighbor-ranks change only the raw-RGB rows (rgb_*, rgb_const_*:
+matching on another map size, with more neighbours or with farther ones, against the best constant
+at that size).
 Where the network's depth error lies, pooled over the scenes' valid pixels, by GT depth in the
 bins that ``--depth-bins`` edges make (below the first and from the last edge on are bins too):
 each bin's share of the pixels and of the squared error, its mean GT and mean predicted depth,
 and its RMSE (``depth_bins`` in the JSON). Per bin also:
   - the network's and the raw-RGB cost's within-one-plane shares (the latter with unseen planes
-    excluded, and only without --match-size / --neighbors, at the same pixels): a bin's error
-    reads as "matching cannot resolve it" or "the network does not use the match";
+    excluded, and only without --match-size / --neighbors / --neighbor-ranks, at the same
+    pixels): a bin's error reads as "matching cannot resolve it" or "the network does not use
+    the match";
   - the mean and RMSE of the most probable plane and of the top-k mean (net_mode_rmse /
     net_topk_rmse per bin): a bias reads as a wrong ranking or as the spread of the
     distribution pulling its expectation;
@@ -35,7 +38,8 @@ and its RMSE (``depth_bins`` in the JSON). Per bin also:
     low-texture share and its RMSE on the low- and the high-texture half.
 The raw-RGB matching gets its own breakdown at its map size and neighbours (``rgb_depth_bins``:
 its argmin plane's RMSE, as rgb_rmse, and rgb_within1 / rgb_within1_seen per GT bin), so
---match-size / --neighbors show which depths a finer map or more views would resolve.
+--match-size / --neighbors / --neighbor-ranks show which depths a finer map, more views or wider
+baselines would resolve.
 Prints one table row per scene, the means and the bins; the last line is a JSON object.
 """
 import argparse
@@ -115,6 +119,9 @@ def main(argv=None):
                    help='HxW of the raw-RGB matching (default: the feature map size)')
     p.add_argument('--neighbors', type=int, default=None,
                    help='source views of the raw-RGB matching (default: the neck\'s)')
+    p.add_argument('--neighbor-ranks', default=None, metavar='R1,R2,...',
+                   help='the raw-RGB matching\'s sources by rank in camera-centre distance (0 = '
+                   'the nearest; default: the --neighbors nearest): wider baselines')
     p.add_argument('--depth-bins', default='1,2,3,4,5', metavar='E1,E2,...',
                    help='ascending GT-depth bin edges (m) of the network\'s error breakdown')
     a = p.parse_args(argv)
@@ -126,6 +133,16 @@ def main(argv=None):
                 f'{a.depth_bins!r}')
     if a.neighbors is not None and a.neighbors < 1:
         p.error(f'--neighbors must be >= 1, got {a.neighbors}')
+    ranks = None
+    if a.neighbor_ranks is not None:
+        try:
+            ranks = [int(v) for v in a.neighbor_ranks.split(',')]
+            assert ranks and min(ranks) >= 0 and len(set(ranks)) == len(ranks)
+        except (ValueError, AssertionError):
+            p.error('--neighbor-ranks expects distinct ranks >= 0, e.g. 2,3, got '
+                    f'{a.neighbor_ranks!r}')
+        if a.neighbors is not None:
+            p.error('--neighbor-ranks and --neighbors: give one of them')
     try:
         match_size = None if a.match_size is None else tuple(
             int(v) for v in a.match_size.lower().split('x'))
@@ -160,7 +177,8 @@ def main(argv=None):
     neck = model.depth_neck
     rgb_neck = MVSNeck(in_channels=3, match_channels=3, num_planes=neck.num_planes,
                        depth_range=neck.depth_range,
-                       num_neighbors=a.neighbors or neck.num_neighbors)
+                       num_neighbors=len(ranks) if ranks else a.neighbors or neck.num_neighbors)
+    other_sources = bool(match_size or a.neighbors or ranks)  # the raw-RGB rows differ
     planes = neck.planes
     rows, net_pred, net_gt = [], [], []
     # (P,) per scene, pooled at the end: at the network's pixels, and raw RGB's at its own size
@@ -198,7 +216,13 @@ def main(argv=None):
             gt_m = geometry.depth_at_pixels(x['depths'][0], (hm, wm))
             valid_m = gt_m > 0
             gt_plane_m = (gt_m[:, None] - planes.view(1, -1, 1, 1)).abs().argmin(1)
-            nb_m = geometry.nearest_views(c2w, rgb_neck.num_neighbors)
+            if ranks:
+                if max(ranks) >= N - 1:
+                    raise SystemExit(f'diagnose_depth: --neighbor-ranks {a.neighbor_ranks}: '
+                                     f'scene {i} has {N} views, so ranks 0..{N - 2}')
+                nb_m = geometry.nearest_views(c2w, max(ranks) + 1)[:, ranks]
+            else:
+                nb_m = geometry.nearest_views(c2w, rgb_neck.num_neighbors)
             small = F.interpolate(imgs, size=(hm, wm), mode='area')
             cost, vis = rgb_neck.variance_cost(small, Km, c2w, torch.arange(N), nb_m)
             score = cost.mean(1)  # (N, M, hm, wm): what the regulariser receives
@@ -241,7 +265,7 @@ def main(argv=None):
                        net_mode_rmse=float((mode_depth[valid] - dv).square().mean().sqrt()),
                        net_topk_rmse=float((topk_depth[valid] - dv).square().mean().sqrt()),
                        const_rmse=float((dv - dv.mean()).square().mean().sqrt()))
-            if match_size or a.neighbors:  # the constant at the matching's own pixels
+            if other_sources:  # the constant at the matching's own pixels
                 row.update(rgb_const_within1=max(
                     within1(torch.full_like(gt_plane_m, m), gt_plane_m, valid_m)
                     for m in range(len(planes))),
@@ -258,7 +282,7 @@ def main(argv=None):
     threshold = float(pooled['tex'].median())
     low = pooled['tex'] < threshold
     means = dict(net_within1=pooled['net_within1'], low_texture=low)
-    if match_size is None and a.neighbors is None:  # raw RGB at the network's own pixels
+    if not other_sources:  # raw RGB at the network's own pixels
         means['rgb_within1_seen'] = rgb_pooled['ok_seen']
     bins = error_by_depth_bin(pred, gt, edges, means)
     for half, sel in (('low', low), ('high', ~low)):
@@ -287,7 +311,9 @@ def main(argv=None):
     rgb_bins = error_by_depth_bin(rgb_pooled['pred'], rgb_pooled['gt'], edges,
                                   dict(rgb_within1=rgb_pooled['ok'],
                                        rgb_within1_seen=rgb_pooled['ok_seen']))
-    print(f'raw-RGB matching ({hm}x{wm}, {rgb_neck.num_neighbors} neighbours; unseen planes '
+    sources = (f'neighbours of ranks {a.neighbor_ranks}' if ranks
+               else f'{rgb_neck.num_neighbors} neighbours')
+    print(f'raw-RGB matching ({hm}x{wm}, {sources}; unseen planes '
           'excluded) by GT depth: ' + ', '.join(
               f'{_bin_label(b)} within one plane {b["rgb_within1_seen"]:.3f}, argmin RMSE '
               f'{b["rmse"]:.3f}' for b in rgb_bins if b['rmse'] is not None))

@@ -149,6 +149,18 @@ def test_diagnose_depth_reports_matching_and_constants(tiny_split):
     # the same scene's depth spread sampled finer
     assert other['net_rmse'] == base['net_rmse'] and other['const_rmse'] == base['const_rmse']
     assert abs(other['rgb_const_rmse'] - base['const_rmse']) < 0.1 * base['const_rmse']
+    # sources by rank: ranks 0, 1, 2 are the 3 nearest, the same matching as --neighbors 3
+    ranked, _, ranked_rgb = _run(root, '--match-size', '60x80', '--neighbor-ranks', '0,1,2',
+                                 rgb=True)
+    assert ranked == other and ranked_rgb == other_rgb
+    farther = _run(root, '--match-size', '60x80', '--neighbor-ranks', '2,3')
+    assert farther['rgb_within1'] != other['rgb_within1']
+    assert farther['net_rmse'] == base['net_rmse']
+    for bad, msg in ((['--neighbor-ranks', '1,1'], 'distinct ranks'),
+                     (['--neighbor-ranks', '0', '--neighbors', '2'], 'give one of them')):
+        r = subprocess.run([sys.executable, osp.join(ROOT, 'tools/diagnose_depth.py'), 'x.py',
+                            *bad], capture_output=True, text=True, cwd=ROOT)
+        assert r.returncode == 2 and msg in r.stderr, r.stderr
     r = subprocess.run([sys.executable, osp.join(ROOT, 'tools/diagnose_depth.py'), 'x.py',
                         '--match-size', '60by80'], capture_output=True, text=True, cwd=ROOT)
     assert r.returncode == 2 and '--match-size expects HxW' in r.stderr

@@ -34,6 +34,9 @@ class MVSDet(Base3DDetector):
             plane + L1 of the expected depth), on pixels whose GT lies in the planes' range, which
             bounds what the neck can learn at a resolution and budget (the official code's
             ``depth_supervise`` switch).
+        warp_loss: a :class:`PhotometricWarpLoss` config (training only, needs a depth_neck):
+            ``loss_warp``, each input view's nearest views warped onto it at MVSNeck's expected
+            depth; None = off (a deviation from the paper, see the README).
     """
 
     # channels-last backbone input: oneDNN's CPU convolutions run faster on it (MVSDet-tiny, 2
@@ -48,7 +51,7 @@ class MVSDet(Base3DDetector):
                  feature_stride: int = 4, backbone_view_chunk: int = 20,
                  allow_scratch_backbone: bool = False, proposals_from_gt_depth: bool = False,
                  depth_supervision_weight: float = 0.0, detach_proposal_scores: bool = False,
-                 data_preprocessor=None, train_cfg=None,
+                 warp_loss=None, data_preprocessor=None, train_cfg=None,
                  test_cfg=None, init_cfg=None):
         super().__init__(data_preprocessor=data_preprocessor, init_cfg=init_cfg)
         self.backbone = MODELS.build(backbone)
@@ -80,6 +83,9 @@ class MVSDet(Base3DDetector):
             raise ValueError('MVSDet: detach_proposal_scores must be True or False, got '
                              f'{detach_proposal_scores!r}')
         self.detach_proposal_scores = detach_proposal_scores
+        if warp_loss and self.depth_neck is None:
+            raise ValueError('MVSDet: warp_loss needs a depth_neck (it warps at its depth)')
+        self.warp_loss = MODELS.build(warp_loss) if warp_loss else None
 
     def init_weights(self):
         try:
@@ -191,10 +197,16 @@ class MVSDet(Base3DDetector):
         if self.depth_supervision_weight:
             losses['loss_depth'] = self.depth_supervision_weight * self.depth_loss(
                 scenes, batch_inputs_dict)
-        if self.render_head is not None:
+        if self.render_head is not None or self.warp_loss is not None:
             pre = self.data_preprocessor
             for b, sc in enumerate(scenes):  # the source images in [0, 1] for the colours
                 sc['rgb'] = ((batch_inputs_dict['imgs'][b] * pre.std + pre.mean) / 255).clamp(0, 1)
+        if self.warp_loss is not None:
+            losses['loss_warp'] = sum(
+                self.warp_loss(sc['depth_out']['depth'], sc['rgb'], batch_inputs_dict['cam2img'][b],
+                               batch_inputs_dict['cam2world'][b])
+                for b, sc in enumerate(scenes)) / len(scenes)
+        if self.render_head is not None:
             r = self.render_head.loss(scenes, batch_inputs_dict, self.backprojector)
             losses.update({k: v * self.render_loss_weight if k.startswith('loss') else v
                            for k, v in r.items()})
