@@ -48,6 +48,9 @@ SUITES = {
         ('imvoxelnet', 'configs/imvoxelnet/imvoxelnet_tiny_synthrooms.py', {}),
         # the same MVSDet without its Gaussian render branch (paper Tab. 3's direction at M = 12)
         ('mvsdet_no_render', MV, {'model.render_head': None}),
+        # a deviation under test, not the default (README): the photometric warp loss on
+        # MVSNeck's depth, its weight chosen on the dev split
+        ('mvsdet_warp', MV, {'model.warp_loss': dict(type='PhotometricWarpLoss', loss_weight=3.0)}),
         # diagnostic, not a method: the neck supervised by GT depth bounds what it can learn
         # at this resolution and budget
         ('mvsdet_gt_depth_supervised', MV, {'model.render_head': None,
