@@ -191,6 +191,13 @@ def _build_tiny(chunk=12, with_cp=False, backbone_chunk=12):
     return m
 
 
+def _to_double(batch):
+    """The batch with its floating-point inputs (images, cameras) in float64."""
+    x = {k: v.double() if torch.is_tensor(v) and v.is_floating_point() else v
+         for k, v in batch['inputs'].items()}
+    return dict(batch, inputs=x)
+
+
 def _loss_and_grads(m, batch):
     torch.manual_seed(1)
     losses = m(batch['inputs'], batch['data_samples'], mode='loss')
@@ -198,16 +205,17 @@ def _loss_and_grads(m, batch):
     return losses, {n: p.grad for n, p in m.named_parameters() if p.grad is not None}
 
 
-def _assert_same_training_step(got, want):
-    """Losses (or outputs) to 1e-5; gradients per tensor relative to its norm (summation orders
-    differ), plus a floor for gradients that are zero in exact arithmetic (a bias before a
-    shift-invariant BatchNorm or variance) and hold only rounding noise."""
+def _assert_same_training_step(got, want, rtol=1e-5, grad_rtol=1e-3):
+    """Losses (or outputs) to ``rtol``; gradients per tensor to ``grad_rtol`` of its norm
+    (summation orders differ), plus a floor of ``grad_rtol`` / 1000 of the largest gradient's
+    norm for gradients that are zero in exact arithmetic (a bias before a shift-invariant
+    BatchNorm or variance) and hold only rounding noise."""
     (got, got_g), (want, want_g) = got, want
     for k in want:
-        torch.testing.assert_close(got[k], want[k], rtol=1e-5, atol=1e-6, msg=k)
+        torch.testing.assert_close(got[k], want[k], rtol=rtol, atol=rtol / 10, msg=k)
     assert got_g.keys() == want_g.keys()
     scale = max(g.norm().item() for g in want_g.values())
-    _assert_close_in_norm(got_g, want_g, 1e-3, 1e-6 * scale)
+    _assert_close_in_norm(got_g, want_g, grad_rtol, grad_rtol * 1e-3 * scale)
 
 
 def _assert_close_in_norm(got, want, rtol, atol):
@@ -240,10 +248,14 @@ def test_chunking_and_checkpointing_change_nothing(tiny_split):
     predictions unchanged up to float rounding."""
     root, _ = tiny_split
     ref = _build_tiny()
-    batch = _batch(root, ref, test_mode=False)
-    # training: BatchNorm sees all views of the backbone either way (its chunk stays whole)
-    _assert_same_training_step(_loss_and_grads(_build_tiny(5, True), batch),
-                               _loss_and_grads(ref, batch))
+    batch = _to_double(_batch(root, ref, test_mode=False))
+    # training, in float64: in float32 the gradients of the two summation orders differed by up
+    # to 0.04 % of a tensor's norm on one machine and 0.12 % on a fresh one (BatchNorm over a
+    # random-init net amplifies rounding), so no float32 tolerance both holds on every CPU and
+    # stays tight; in float64 they differ by ~1e-12 and a real chunking fault by >= 1e-3.
+    # BatchNorm sees all views of the backbone either way (its chunk stays whole).
+    _assert_same_training_step(_loss_and_grads(_build_tiny(5, True).double(), batch),
+                               _loss_and_grads(ref.double(), batch), rtol=1e-9, grad_rtol=1e-8)
     # test: every chunk, the backbone's included (fresh models: training moved BN statistics)
     ref, small = _build_tiny(), _build_tiny(1, False, backbone_chunk=5)
     tb = _batch(root, ref, test_mode=True)
