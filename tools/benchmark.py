@@ -193,17 +193,21 @@ def _git_rev():
     return rev + '+dirty' if dirty else rev
 
 
-def _cfg_option(key, value):
-    """One ``--cfg-options`` word for tools/test.py: mmengine's DictAction reads None, booleans,
-    numbers and flat lists back as they were."""
+def _cfg_options(key, value):
+    """``--cfg-options`` words for tools/test.py that rebuild ``{key: value}`` as the run's
+    ``cfg.merge_from_dict`` applied it: mmengine's DictAction reads None, booleans, numbers and
+    flat lists back as they were; a dict becomes one word per leaf (``key.sub=...``), which
+    ``merge_from_dict`` merges key by key exactly as it merges the nested dict."""
     flat = (bool, int, float, str)
     if value is None or isinstance(value, flat):
-        return f'{key}={value}'
+        return [f'{key}={value}']
     if isinstance(value, (list, tuple)) and all(isinstance(v, flat) for v in value):
-        return f'{key}=[{",".join(map(str, value))}]'
+        return [f'{key}=[{",".join(map(str, value))}]']
+    if isinstance(value, dict) and value:
+        return [w for k, v in value.items() for w in _cfg_options(f'{key}.{k}', v)]
     raise SystemExit(f'[benchmark] --score-test: the run option {key}={value!r} cannot be '
-                     'passed to tools/test.py; expected None, a bool, a number, a string or a '
-                     'flat list')
+                     'passed to tools/test.py; expected None, a bool, a number, a string, a '
+                     'flat list or a non-empty dict of these')
 
 
 def score_test(config, options, data_root, checkpoint, ann_file, work_dir):
@@ -218,7 +222,7 @@ def score_test(config, options, data_root, checkpoint, ann_file, work_dir):
            '--work-dir', work_dir, '--cfg-options',
            f'test_dataloader.dataset.data_root={data_root}',
            f'test_dataloader.dataset.ann_file={ann_file}',
-           *[_cfg_option(k, v) for k, v in options.items()]]
+           *[w for k, v in options.items() for w in _cfg_options(k, v)]]
     proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
     found = sorted(glob.glob(osp.join(work_dir, '*', '*.json')))
     if proc.returncode != 0 or not found:

@@ -284,3 +284,33 @@ def test_score_test_seeds_scores_only_those_seeds(tmp_path, monkeypatch):
     (tmp_path / 'synthrooms_main.json').write_text(json.dumps(dict(suite, methods={'nerfdet': r})))
     with pytest.raises(SystemExit, match=r'nerfdet seed \[1\] has no test figures yet'):
         benchmark.main(args + ['--seeds', '2'])
+
+
+def test_score_test_options_rebuild_the_runs_config():
+    """Every option of the suites, passed to tools/test.py as --cfg-options words (parsed by
+    mmengine's DictAction, as tools/test.py does), merges into the config exactly as the run's
+    ``cfg.merge_from_dict(options)`` did, dict-valued ones (the warp loss) included; an option
+    that the words cannot carry is an error naming it."""
+    import argparse
+
+    from mmengine.config import Config, DictAction
+    sys.path.insert(0, osp.join(ROOT, 'tools'))
+    import benchmark
+    runs = [r for suite in benchmark.SUITES.values() for r in suite]
+    assert any(isinstance(v, dict) for _, _, o in runs for v in o.values())
+    parser = argparse.ArgumentParser()
+    parser.add_argument('--cfg-options', nargs='+', action=DictAction)
+    for name, config, options in runs:
+        if not options:
+            continue
+        want = Config.fromfile(osp.join(ROOT, config))
+        want.merge_from_dict(options)
+        words = [w for k, v in options.items() for w in benchmark._cfg_options(k, v)]
+        got = Config.fromfile(osp.join(ROOT, config))
+        got.merge_from_dict(parser.parse_args(['--cfg-options', *words]).cfg_options)
+        assert got.to_dict() == want.to_dict(), name
+    assert benchmark._cfg_options('model.warp_loss', dict(type='L', loss_weight=3.0)) == [
+        'model.warp_loss.type=L', 'model.warp_loss.loss_weight=3.0']
+    for bad in ({}, [dict(a=1)]):
+        with pytest.raises(SystemExit, match='model.x='):
+            benchmark._cfg_options('model.x', bad)
