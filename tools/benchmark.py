@@ -193,21 +193,26 @@ def _git_rev():
     return rev + '+dirty' if dirty else rev
 
 
-def _cfg_options(key, value):
-    """``--cfg-options`` words for tools/test.py that rebuild ``{key: value}`` as the run's
-    ``cfg.merge_from_dict`` applied it: mmengine's DictAction reads None, booleans, numbers and
-    flat lists back as they were; a dict becomes one word per leaf (``key.sub=...``), which
-    ``merge_from_dict`` merges key by key exactly as it merges the nested dict."""
+def _cfg_options(options, prefix=''):
+    """``--cfg-options`` words for tools/test.py that rebuild ``options`` as the run's
+    ``cfg.merge_from_dict`` applied them: mmengine's DictAction reads None, booleans, numbers and
+    flat lists back as they were; a dict value becomes one word per leaf (``key.sub=...``),
+    which ``merge_from_dict`` merges key by key exactly as it merges the nested dict."""
     flat = (bool, int, float, str)
-    if value is None or isinstance(value, flat):
-        return [f'{key}={value}']
-    if isinstance(value, (list, tuple)) and all(isinstance(v, flat) for v in value):
-        return [f'{key}=[{",".join(map(str, value))}]']
-    if isinstance(value, dict) and value:
-        return [w for k, v in value.items() for w in _cfg_options(f'{key}.{k}', v)]
-    raise SystemExit(f'[benchmark] --score-test: the run option {key}={value!r} cannot be '
-                     'passed to tools/test.py; expected None, a bool, a number, a string, a '
-                     'flat list or a non-empty dict of these')
+    words = []
+    for k, value in options.items():
+        key = prefix + k
+        if value is None or isinstance(value, flat):
+            words.append(f'{key}={value}')
+        elif isinstance(value, (list, tuple)) and all(isinstance(v, flat) for v in value):
+            words.append(f'{key}=[{",".join(map(str, value))}]')
+        elif isinstance(value, dict) and value:
+            words += _cfg_options(value, key + '.')
+        else:
+            raise SystemExit(f'[benchmark] --score-test: the run option {key}={value!r} cannot '
+                             'be passed to tools/test.py; expected None, a bool, a number, a '
+                             'string, a flat list or a non-empty dict of these')
+    return words
 
 
 def score_test(config, options, data_root, checkpoint, ann_file, work_dir):
@@ -222,7 +227,7 @@ def score_test(config, options, data_root, checkpoint, ann_file, work_dir):
            '--work-dir', work_dir, '--cfg-options',
            f'test_dataloader.dataset.data_root={data_root}',
            f'test_dataloader.dataset.ann_file={ann_file}',
-           *[w for k, v in options.items() for w in _cfg_options(k, v)]]
+           *_cfg_options(options)]
     proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
     found = sorted(glob.glob(osp.join(work_dir, '*', '*.json')))
     if proc.returncode != 0 or not found:

@@ -205,7 +205,7 @@ def _loss_and_grads(m, batch):
     return losses, {n: p.grad for n, p in m.named_parameters() if p.grad is not None}
 
 
-def _assert_same_training_step(got, want, rtol=1e-5, grad_rtol=1e-3):
+def _assert_same_training_step(got, want, rtol, grad_rtol):
     """Losses (or outputs) to ``rtol``; gradients per tensor to ``grad_rtol`` of its norm
     (summation orders differ), plus a floor of ``grad_rtol`` / 1000 of the largest gradient's
     norm for gradients that are zero in exact arithmetic (a bias before a shift-invariant

@@ -305,12 +305,12 @@ def test_score_test_options_rebuild_the_runs_config():
             continue
         want = Config.fromfile(osp.join(ROOT, config))
         want.merge_from_dict(options)
-        words = [w for k, v in options.items() for w in benchmark._cfg_options(k, v)]
+        words = benchmark._cfg_options(options)
         got = Config.fromfile(osp.join(ROOT, config))
         got.merge_from_dict(parser.parse_args(['--cfg-options', *words]).cfg_options)
         assert got.to_dict() == want.to_dict(), name
-    assert benchmark._cfg_options('model.warp_loss', dict(type='L', loss_weight=3.0)) == [
+    assert benchmark._cfg_options({'model.warp_loss': dict(type='L', loss_weight=3.0)}) == [
         'model.warp_loss.type=L', 'model.warp_loss.loss_weight=3.0']
     for bad in ({}, [dict(a=1)]):
         with pytest.raises(SystemExit, match='model.x='):
-            benchmark._cfg_options('model.x', bad)
+            benchmark._cfg_options({'model.x': bad})
