@@ -188,11 +188,17 @@ def learning_curve_figure(path: str, curves: dict, title: str = '') -> None:
         ax.set_ylabel(name)
         ax.set_title(name, fontsize=9)
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
+    # one legend beside the panels: a dozen runs' legend inside a panel hides its curves
+    handles = {}
+    for ax in axes[0]:
+        for h, label in zip(*ax.get_legend_handles_labels()):
+            handles.setdefault(label, h)
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
+    fig.legend(list(handles.values()), list(handles), loc='center left', fontsize=7,
+               bbox_to_anchor=(1.0, 0.5), ncol=1 + len(handles) // 16)
     buf = io.BytesIO()
-    fig.savefig(buf, format='png')
+    fig.savefig(buf, format='png', bbox_inches='tight')
     plt.close(fig)
     atomic_write_bytes(path, buf.getvalue())
 
