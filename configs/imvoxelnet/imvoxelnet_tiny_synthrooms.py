@@ -1,7 +1,7 @@
 # ImVoxelNet (multi-view) baseline: the same detector as MVSDet-tiny, with the naive lifting (every
-# voxel averages all views it projects into), no depth neck and no render branch.
+# voxel averages all views it projects into), no depth neck, no render branch and no warp loss.
 _base_ = ['../mvsdet/mvsdet_tiny_synthrooms.py']
-model = dict(depth_neck=None, render_head=None,
+model = dict(depth_neck=None, render_head=None, warp_loss=None,
              backprojector=dict(_delete_=True, type='NaiveBackprojector', view_chunk=12))
 train_pipeline = [
     dict(type='MultiViewSampleViews', num_views=12, num_target_views=0, mode='random'),

@@ -19,6 +19,12 @@ model = dict(
     render_head=dict(type='GaussianRenderHead', in_channels=feat, sh_degree=2, num_sources=3,
                      hidden=32),
     render_loss_weight=1.0,
+    # a deviation from the paper (README): each view's 2 nearest views warped onto it at
+    # MVSNeck's expected depth at the image's resolution, where a far plane step is ~2 pixels
+    # instead of the feature map's ~0.5; at 3000 iterations it takes the depth from 0.60x to
+    # 0.52x a constant's RMSE (3 seeds). Weight chosen on the dev split. The paper's losses:
+    # warp_loss=None (tools/benchmark.py's `mvsdet` row and ablations)
+    warp_loss=dict(type='PhotometricWarpLoss', loss_weight=3.0),
     backbone_view_chunk=12)
 optim_wrapper = dict(optimizer=dict(lr=1e-3))
 default_hooks = dict(logger=dict(interval=10))

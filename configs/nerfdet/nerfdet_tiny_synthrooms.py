@@ -5,6 +5,7 @@ _base_ = ['../mvsdet/mvsdet_tiny_synthrooms.py']
 feat = 32
 model = dict(
     depth_neck=None,
+    warp_loss=None,  # MVSDet-tiny's warp loss needs its depth neck
     backprojector=dict(_delete_=True, type='NeRFDetBackprojector', in_channels=feat, hidden=32,
                        view_chunk=12),
     render_head=dict(_delete_=True, type='NeRFRenderHead', in_channels=feat, num_rays=1024,

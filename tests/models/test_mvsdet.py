@@ -304,6 +304,7 @@ def test_detach_proposal_scores_cuts_detection_from_the_depth(tiny_split, detach
     cfg = Config.fromfile(TINY)
     cfg.model.backbone.pretrained = False
     cfg.model.render_head = None
+    cfg.model.warp_loss = None  # only the detection loss, which the switch is about
     cfg.model.detach_proposal_scores = detach
     torch.manual_seed(0)
     model = MODELS.build(cfg.model)

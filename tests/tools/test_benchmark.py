@@ -61,6 +61,26 @@ def test_ablation_runs_are_deduplicated_resumed_and_tabled(tmp_path):
     assert '## Number of planes M' in md and 'Δ train GiB' in md and '(= ps1_sw1)' in md
 
 
+def test_rows_train_the_papers_losses_but_the_warp_row():
+    """The tiny config trains with the photometric warp loss (a deviation, README); every suite
+    row but `mvsdet_warp` turns it off, so the results in results/ keep meaning the paper's
+    configuration and its ablation tables; `mvsdet_warp` is the tiny config as it is."""
+    from mmengine.config import Config
+    sys.path.insert(0, osp.join(ROOT, 'tools'))
+    import benchmark
+    tiny = Config.fromfile(osp.join(ROOT, benchmark.MV))
+    assert tiny.model.warp_loss['type'] == 'PhotometricWarpLoss'
+    rows = [r for suite in benchmark.SUITES.values() for r in suite if r[1] == benchmark.MV]
+    assert len(rows) > 20
+    for name, config, options in rows:
+        cfg = Config.fromfile(osp.join(ROOT, config))
+        cfg.merge_from_dict(options)
+        if name == 'mvsdet_warp':
+            assert cfg.to_dict() == tiny.to_dict()
+        else:
+            assert cfg.model.warp_loss is None, name
+
+
 def test_partial_header_names_the_runs_never_trained(tmp_path):
     """A suite trained one ``--only`` at a time stays partial when a run is never trained (the
     3000-iteration main suite has no GT-supervised diagnostic): its Markdown names that run, and
