@@ -175,7 +175,8 @@ def main(argv=None):
     print(f'  | {m["mAP_0.25"]:.4f} | {m["mAP_0.50"]:.4f} | {m["depth_rmse"]:.3f} '
           f'| {m["depth_rmse_best_constant"]:.3f} | {m["depth_absrel"]:.3f} '
           f'| {timing["test_s"] / len(val):.2f} |')
-    print('  (a short CPU schedule, Gaussian render branch and photometric warp loss on; see the README results)')
+    print('  (a short CPU schedule, Gaussian render branch and photometric warp loss on; '
+          'see the README results)')
     model, ds = build(TINY, ckpt, {'test_dataloader.dataset.data_root': data})
     paths = visualize_scene(model, ds, scene0, a.out, score_thr=a.score_thr)
     print('[demo] prediction pictures: ' + ', '.join(paths))
