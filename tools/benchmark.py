@@ -41,57 +41,60 @@ ROOT = osp.dirname(osp.dirname(osp.abspath(__file__)))
 MV = 'configs/mvsdet/mvsdet_tiny_synthrooms.py'
 
 # The paper's losses: the tiny config without its photometric warp loss (a deviation, README).
-# Every row but `mvsdet_warp` keeps them, so the main suite's `mvsdet` row is the paper's
-# configuration and the ablations are the paper's tables, as they were measured.
+# Every MVSDet row trains them unless it names its own warp loss (`mvsdet_warp`; applied below
+# the table), so the main suite's `mvsdet` row is the paper's configuration and the ablations
+# are the paper's tables, as they were measured.
 PAPER = {'model.warp_loss': None}
 
 # name -> (config, cfg-options); the main suite and the paper's ablation tables (Sec. 4.4)
 SUITES = {
     'main': [
-        ('mvsdet', MV, dict(PAPER)),
+        ('mvsdet', MV, {}),
         ('nerfdet', 'configs/nerfdet/nerfdet_tiny_synthrooms.py', {}),
         ('imvoxelnet', 'configs/imvoxelnet/imvoxelnet_tiny_synthrooms.py', {}),
         # the same MVSDet without its Gaussian render branch (paper Tab. 3's direction at M = 12)
-        ('mvsdet_no_render', MV, {**PAPER, 'model.render_head': None}),
+        ('mvsdet_no_render', MV, {'model.render_head': None}),
         # the tiny config as it is: the paper's losses + the photometric warp loss, its weight
         # chosen on the dev split (spelled out, as the runs in results/ recorded it)
         ('mvsdet_warp', MV, {'model.warp_loss': dict(type='PhotometricWarpLoss', loss_weight=3.0)}),
         # diagnostic, not a method: the neck supervised by GT depth bounds what it can learn
         # at this resolution and budget
-        ('mvsdet_gt_depth_supervised', MV, {**PAPER, 'model.render_head': None,
+        ('mvsdet_gt_depth_supervised', MV, {'model.render_head': None,
                                             'model.depth_supervision_weight': 1.0}),
     ],
     # the paper's Gaussian table (Tab. 3) on its own, at the ablations' budget
-    'gaussian': [(f'M{m}_gs{int(gs)}', MV, {**PAPER, 'model.depth_neck.num_planes': m,
+    'gaussian': [(f'M{m}_gs{int(gs)}', MV, {'model.depth_neck.num_planes': m,
                                             **({} if gs else {'model.render_head': None})})
                  for m in (8, 12, 16) for gs in (False, True)],
     'ablations': [
         # probabilistic sampling / soft weighting (no render loss)
-        ('ps0_sw0', MV, {**PAPER, 'model.render_head': None,
+        ('ps0_sw0', MV, {'model.render_head': None,
                          'model.backprojector.probabilistic_sampling': False,
                          'model.backprojector.soft_weighting': False}),
-        ('ps1_sw0', MV, {**PAPER, 'model.render_head': None,
+        ('ps1_sw0', MV, {'model.render_head': None,
                          'model.backprojector.soft_weighting': False}),
-        ('ps0_sw1', MV, {**PAPER, 'model.render_head': None,
+        ('ps0_sw1', MV, {'model.render_head': None,
                          'model.backprojector.probabilistic_sampling': False}),
-        ('ps1_sw1', MV, {**PAPER, 'model.render_head': None}),
+        ('ps1_sw1', MV, {'model.render_head': None}),
         # number of planes, with and without the Gaussian branch
-        *[(f'M{m}_gs{int(gs)}', MV, {**PAPER, 'model.depth_neck.num_planes': m,
+        *[(f'M{m}_gs{int(gs)}', MV, {'model.depth_neck.num_planes': m,
                                      **({} if gs else {'model.render_head': None})})
           for m in (8, 12, 16) for gs in (False, True)],
         # number of proposals
-        *[(f'k{k}', MV, {**PAPER, 'model.depth_neck.topk': k, 'model.backprojector.topk': k})
+        *[(f'k{k}', MV, {'model.depth_neck.topk': k, 'model.backprojector.topk': k})
           for k in (1, 3, 5)],
         # depth placement (paper Fig. 7): MVSNet-style single placement at the expected depth of
         # 16 planes, ours with 12 and 8 planes, and GT depth (the upper bound)
-        ('mvsnet_M16', MV, {**PAPER, 'model.depth_neck.num_planes': 16,
+        ('mvsnet_M16', MV, {'model.depth_neck.num_planes': 16,
                             'model.backprojector.probabilistic_sampling': False}),
-        ('ours_M12', MV, dict(PAPER)),
-        ('ours_M8', MV, {**PAPER, 'model.depth_neck.num_planes': 8}),
-        ('gt_depth', MV, {**PAPER, 'model.proposals_from_gt_depth': True,
+        ('ours_M12', MV, {}),
+        ('ours_M8', MV, {'model.depth_neck.num_planes': 8}),
+        ('gt_depth', MV, {'model.proposals_from_gt_depth': True,
                           'model.render_head': None}),
     ],
 }
+SUITES = {suite: [(name, config, {**PAPER, **options} if config == MV else options)
+                  for name, config, options in rows] for suite, rows in SUITES.items()}
 
 
 # what a run reports of the test metrics; with the costs, what several seeds average
