@@ -25,6 +25,24 @@ def ssim(x: torch.Tensor, y: torch.Tensor, window: int = 3, c1: float = 0.01 ** 
     return ((2 * mx * my + c1) * (2 * cxy + c2)) / ((mx * mx + my * my + c1) * (vx + vy + c2))
 
 
+def gaussian_blur(x: torch.Tensor, sigma: float) -> torch.Tensor:
+    """Separable Gaussian low-pass of images, truncated at 3 sigma, replicate padding (so a
+    constant image stays constant up to its border).
+
+    x (B, C, H, W) -> (B, C, H, W); sigma in pixels (0: x itself).
+    """
+    if sigma <= 0:
+        return x
+    r = max(1, int(3 * sigma + 0.5))
+    t = torch.arange(-r, r + 1, dtype=x.dtype, device=x.device)
+    k = (-t * t / (2 * sigma * sigma)).exp()
+    k = k / k.sum()
+    C = x.shape[1]
+    row, col = k.view(1, 1, 1, -1).expand(C, 1, 1, -1), k.view(1, 1, -1, 1).expand(C, 1, -1, 1)
+    x = F.conv2d(F.pad(x, (r, r, 0, 0), mode='replicate'), row, groups=C)
+    return F.conv2d(F.pad(x, (0, 0, r, r), mode='replicate'), col, groups=C)
+
+
 def photometric_loss(pred: torch.Tensor, target: torch.Tensor, mask: Optional[torch.Tensor] = None,
                      ssim_weight: float = 0.85) -> torch.Tensor:
     """(1 - w) L1 + w (1 - SSIM) / 2, averaged over the pixels of ``mask``.

@@ -6,7 +6,7 @@ from mmdet3d.registry import MODELS
 from torch import nn
 
 from ... import geometry
-from .photometric import ssim
+from .photometric import gaussian_blur, ssim
 
 
 @MODELS.register_module()
@@ -29,9 +29,15 @@ class PhotometricWarpLoss(nn.Module):
         loss_weight: the loss's factor.
         num_sources: nearest views warped onto each view.
         ssim_weight: w of (1 - w) L1 + w (1 - SSIM) / 2 (0 = L1 alone).
+        blur_sigma: the images (target and sources) are low-passed by a Gaussian of this many
+            pixels before they are compared (0 = off). A sharp image gives the loss a basin only
+            as wide as its texture: a depth that lands the warp several pixels off sees local
+            colour that says little about which way the truth lies. Blurred, the comparison
+            reaches further (see the README's deviations table for what it measured).
     """
 
-    def __init__(self, loss_weight: float = 1.0, num_sources: int = 2, ssim_weight: float = 0.0):
+    def __init__(self, loss_weight: float = 1.0, num_sources: int = 2, ssim_weight: float = 0.0,
+                 blur_sigma: float = 0.0):
         super().__init__()
         if not loss_weight > 0:
             raise ValueError(f'PhotometricWarpLoss: loss_weight must be > 0, got {loss_weight!r}')
@@ -41,7 +47,11 @@ class PhotometricWarpLoss(nn.Module):
         if not 0 <= ssim_weight <= 1:
             raise ValueError(f'PhotometricWarpLoss: ssim_weight must be in [0, 1], got '
                              f'{ssim_weight!r}')
+        if not (isinstance(blur_sigma, (int, float)) and 0 <= blur_sigma <= 16):
+            raise ValueError('PhotometricWarpLoss: blur_sigma must be a number of pixels in '
+                             f'[0, 16], got {blur_sigma!r}')
         self.loss_weight, self.num_sources, self.ssim_weight = loss_weight, num_sources, ssim_weight
+        self.blur_sigma = float(blur_sigma)
 
     def pixel_errors(self, depth: torch.Tensor, rgb: torch.Tensor, K: torch.Tensor,
                      cam2world: torch.Tensor):
@@ -54,6 +64,7 @@ class PhotometricWarpLoss(nn.Module):
             raise ValueError(f'PhotometricWarpLoss: depth has {depth.shape[0]} views, the images '
                              f'{N}')
         d = F.interpolate(depth[:, None], size=(H, W), mode='bilinear', align_corners=False)
+        rgb = gaussian_blur(rgb, self.blur_sigma)
         nb = geometry.nearest_views(cam2world, self.num_sources).to(rgb.device)  # (N, S)
         err = rgb.new_full((N, H, W), float('inf'))
         for s in range(nb.shape[1]):
