@@ -10,6 +10,7 @@ from mmengine.config import Config
 
 from mvsdet import geometry
 from mvsdet.models.losses import PhotometricWarpLoss
+from mvsdet.models.losses.photometric import gaussian_blur
 
 from ..test_mvs_neck import K as K30
 from ..test_mvs_neck import _scene
@@ -145,9 +146,40 @@ def test_descent_on_a_free_depth_map_shrinks_its_error(room):
     assert rmse() < 0.92 * before, (before, rmse())
 
 
+@pytest.mark.parametrize('sigma', [0.7, 2.0])
+def test_gaussian_blur_matches_a_2d_reference(sigma):
+    """Against the non-separable 2D kernel (outer product, normalised) applied by hand to the
+    replicate-padded image; a constant image stays constant; sigma 0 is the identity."""
+    g = torch.Generator().manual_seed(0)
+    x = torch.rand(2, 3, 11, 13, generator=g, dtype=torch.float64)
+    r = max(1, int(3 * sigma + 0.5))
+    t = torch.arange(-r, r + 1, dtype=torch.float64)
+    k2 = (-(t[:, None] ** 2 + t[None] ** 2) / (2 * sigma ** 2)).exp()
+    k2 = k2 / k2.sum()
+    xp = F.pad(x, (r,) * 4, mode='replicate')
+    ref = torch.zeros_like(x)
+    for i in range(2 * r + 1):
+        for j in range(2 * r + 1):
+            ref += k2[i, j] * xp[:, :, i:i + 11, j:j + 13]
+    torch.testing.assert_close(gaussian_blur(x, sigma), ref, rtol=1e-10, atol=1e-12)
+    c = torch.full((1, 3, 9, 9), 0.3, dtype=torch.float64)
+    torch.testing.assert_close(gaussian_blur(c, sigma), c)
+    assert gaussian_blur(x, 0) is x
+
+
+def test_blur_sigma_compares_blurred_images(room):
+    """With blur_sigma the loss is the plain loss of the blurred images: the option changes what
+    is compared, nothing else."""
+    rgb, K, P = room['rgb'][:4], room['K'][:4], room['P'][:4]
+    depth = room['gt30'][:4] * 1.1
+    torch.testing.assert_close(PhotometricWarpLoss(blur_sigma=2)(depth, rgb, K, P),
+                               PhotometricWarpLoss()(depth, gaussian_blur(rgb, 2), K, P))
+
+
 def test_bad_input_is_named():
     for kw, word in ((dict(loss_weight=0), 'loss_weight'), (dict(num_sources=0), 'num_sources'),
-                     (dict(num_sources=1.5), 'num_sources'), (dict(ssim_weight=2), 'ssim_weight')):
+                     (dict(num_sources=1.5), 'num_sources'), (dict(ssim_weight=2), 'ssim_weight'),
+                     (dict(blur_sigma=-1), 'blur_sigma'), (dict(blur_sigma='2'), 'blur_sigma')):
         with pytest.raises(ValueError, match=word):
             PhotometricWarpLoss(**kw)
     loss = PhotometricWarpLoss()
