@@ -41,7 +41,7 @@ ROOT = osp.dirname(osp.dirname(osp.abspath(__file__)))
 MV = 'configs/mvsdet/mvsdet_tiny_synthrooms.py'
 
 # The paper's losses: the tiny config without its photometric warp loss (a deviation, README).
-# Every MVSDet row trains them unless it names its own warp loss (`mvsdet_warp`; applied below
+# Every MVSDet row trains them unless it names its own warp loss (`mvsdet_warp*`; applied below
 # the table), so the main suite's `mvsdet` row is the paper's configuration and the ablations
 # are the paper's tables, as they were measured.
 PAPER = {'model.warp_loss': None}
@@ -57,6 +57,10 @@ SUITES = {
         # the tiny config as it is: the paper's losses + the photometric warp loss, its weight
         # chosen on the dev split (spelled out, as the runs in results/ recorded it)
         ('mvsdet_warp', MV, {'model.warp_loss': dict(type='PhotometricWarpLoss', loss_weight=3.0)}),
+        # the same at twice the weight: on the dev split (600 iterations, seeds 1 and 2) its depth
+        # RMSE was 0.66 m against weight 3's 0.73 m
+        ('mvsdet_warp6', MV, {'model.warp_loss': dict(type='PhotometricWarpLoss',
+                                                      loss_weight=6.0)}),
         # diagnostic, not a method: the neck supervised by GT depth bounds what it can learn
         # at this resolution and budget
         ('mvsdet_gt_depth_supervised', MV, {'model.render_head': None,
