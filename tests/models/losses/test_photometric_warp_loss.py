@@ -106,18 +106,21 @@ def test_minimum_over_sources_ignores_a_source_that_disagrees(room):
     assert (err[0] == one_err[0])[one_seen[0]].float().mean() > 0.9
 
 
+@pytest.mark.parametrize('blur_sigma', [0, 2])
 @pytest.mark.parametrize('start', ['too_far', 'constant'])
-def test_gradient_points_a_free_depth_map_toward_the_truth(room, start):
+def test_gradient_points_a_free_depth_map_toward_the_truth(room, start, blur_sigma):
     """Learnability, first step: on a generated room's 12 views, the descent direction of the
     loss w.r.t. a free depth map (30x40) agrees in sign with GT - depth on most pixels, from a
     depth 20 % too far everywhere and from the scene's mean depth (the best constant). Measured:
     sign agreement 0.73 / 0.67, cosine 0.17 / 0.17 (the Gaussian render loss: 0.58-0.61 and
-    0.02 on the trained model's depth, README)."""
+    0.02 on the trained model's depth, README). With blur_sigma=2 on the same room (pixels off by
+    > 0.3 m): 0.80 / 0.69 and 0.34 / 0.27."""
     rgb, K, P, gt = room['rgb'].float(), room['K'].float(), room['P'].float(), room['gt30'].float()
     valid = gt > 0
     init = gt * 1.2 if start == 'too_far' else torch.full_like(gt, float(gt[valid].mean()))
     depth = init.clone().requires_grad_(True)
-    grad, = torch.autograd.grad(PhotometricWarpLoss(num_sources=2)(depth, rgb, K, P), depth)
+    loss = PhotometricWarpLoss(num_sources=2, blur_sigma=blur_sigma)
+    grad, = torch.autograd.grad(loss(depth, rgb, K, P), depth)
     m = valid & (grad != 0)
     assert m.float().mean() > 0.9
     desc, off = -grad[m], (gt - init)[m]

@@ -33,7 +33,8 @@ class PhotometricWarpLoss(nn.Module):
             pixels before they are compared (0 = off). A sharp image gives the loss a basin only
             as wide as its texture: a depth that lands the warp several pixels off sees local
             colour that says little about which way the truth lies. Blurred, the comparison
-            reaches further (see the README's deviations table for what it measured).
+            reaches further; on the dev split it did not lower the trained depth (README, the
+            sitting-34 dev runs), so it stays off.
     """
 
     def __init__(self, loss_weight: float = 1.0, num_sources: int = 2, ssim_weight: float = 0.0,
