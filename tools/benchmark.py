@@ -54,11 +54,12 @@ SUITES = {
         ('imvoxelnet', 'configs/imvoxelnet/imvoxelnet_tiny_synthrooms.py', {}),
         # the same MVSDet without its Gaussian render branch (paper Tab. 3's direction at M = 12)
         ('mvsdet_no_render', MV, {'model.render_head': None}),
-        # the tiny config as it is: the paper's losses + the photometric warp loss, its weight
-        # chosen on the dev split (spelled out, as the runs in results/ recorded it)
+        # the paper's losses + the photometric warp loss at weight 3, the tiny config's default
+        # until the weight-6 runs below (spelled out, as the runs in results/ recorded it)
         ('mvsdet_warp', MV, {'model.warp_loss': dict(type='PhotometricWarpLoss', loss_weight=3.0)}),
-        # the same at twice the weight: on the dev split (600 iterations, seeds 1 and 2) its depth
-        # RMSE was 0.66 m against weight 3's 0.73 m
+        # the tiny config as it is: the warp loss at weight 6, chosen on the dev split (600
+        # iterations, seeds 1 and 2: depth RMSE 0.66 m against weight 3's 0.73 m) and on val at
+        # 3000 iterations (README)
         ('mvsdet_warp6', MV, {'model.warp_loss': dict(type='PhotometricWarpLoss',
                                                       loss_weight=6.0)}),
         # diagnostic, not a method: the neck supervised by GT depth bounds what it can learn

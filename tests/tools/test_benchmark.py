@@ -61,11 +61,11 @@ def test_ablation_runs_are_deduplicated_resumed_and_tabled(tmp_path):
     assert '## Number of planes M' in md and 'Δ train GiB' in md and '(= ps1_sw1)' in md
 
 
-def test_rows_train_the_papers_losses_but_the_warp_row():
+def test_rows_train_the_papers_losses_but_the_warp_rows():
     """The tiny config trains with the photometric warp loss (a deviation, README); every suite
-    row but `mvsdet_warp` turns it off, so the results in results/ keep meaning the paper's
-    configuration and its ablation tables; `mvsdet_warp` is the tiny config as it is, and
-    `mvsdet_warp6` the same at another weight."""
+    row but the `mvsdet_warp*` rows turns it off, so the results in results/ keep meaning the
+    paper's configuration and its ablation tables; `mvsdet_warp6` is the tiny config as it is,
+    and `mvsdet_warp` the same at weight 3, its earlier default."""
     from mmengine.config import Config
     sys.path.insert(0, osp.join(ROOT, 'tools'))
     import benchmark
@@ -76,10 +76,10 @@ def test_rows_train_the_papers_losses_but_the_warp_row():
     for name, config, options in rows:
         cfg = Config.fromfile(osp.join(ROOT, config))
         cfg.merge_from_dict(options)
-        if name == 'mvsdet_warp':
+        if name == 'mvsdet_warp6':
             assert cfg.to_dict() == tiny.to_dict()
-        elif name == 'mvsdet_warp6':
-            assert cfg.model.warp_loss['loss_weight'] == 6.0
+        elif name == 'mvsdet_warp':
+            assert cfg.model.warp_loss['loss_weight'] == 3.0
             cfg.model.warp_loss['loss_weight'] = tiny.model.warp_loss['loss_weight']
             assert cfg.to_dict() == tiny.to_dict()
         else:
