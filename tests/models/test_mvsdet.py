@@ -10,6 +10,7 @@ from mmdet3d.registry import DATASETS, MODELS
 from mmengine.config import Config
 from mmengine.dataset import pseudo_collate
 from mmengine.runner import Runner
+from tests.conftest import TINY_CONFIGS
 
 ROOT = osp.dirname(osp.dirname(osp.dirname(osp.abspath(__file__))))
 TINY = osp.join(ROOT, 'configs/mvsdet/mvsdet_tiny_synthrooms.py')
@@ -150,8 +151,10 @@ def test_tiny_trains_two_iterations_and_is_scored(tiny_split, tmp_path):
     assert osp.exists(tmp_path / 'iter_2.pth')
 
 
-def _batch(root, model, test_mode=True):
-    cfg = Config.fromfile(TINY)
+def _batch(root, model, test_mode=True, config='mvsdet'):
+    """Scene 0 of the tiny split through ``config``'s (a ``TINY_CONFIGS`` name) pipeline and
+    ``model``'s data preprocessor."""
+    cfg = Config.fromfile(osp.join(ROOT, TINY_CONFIGS[config]))
     d = copy.deepcopy((cfg.val_dataloader if test_mode else cfg.train_dataloader).dataset)
     d.update(data_root=root, ann_file='synthrooms_infos_tiny.pkl')
     ds = DATASETS.build(d)

@@ -12,7 +12,9 @@ Steps (each ``ok``, ``skipped`` with a reason, or ``failed`` with the error):
                gsplat), with time and peak memory, and the two backends' losses and gradients
                compared;
   rasterizer   the same Gaussians through both backends: image and gradient differences;
-  amp          the training iteration under autocast (bf16; fp16 on CUDA) against float32.
+  amp          the training iteration under autocast (bf16; fp16 on CUDA) against float32: the
+               whole forward under autocast (what an AMP optimizer wrapper does), and the
+               model's own ``autocast='bfloat16'`` (the convolution stacks only).
 Exit status 1 if a step failed.
 """
 import argparse
@@ -82,7 +84,7 @@ def lifting(device, quick, out_dir):
                 log_tail=p.stdout[-1500:])
 
 
-def _model_and_batch(device, quick, backend):
+def _model_and_batch(device, quick, backend, model_autocast=None):
     """The paper-scale MVSDet (quick: the tiny config) and a synthetic posed batch of one scene."""
     from mmdet3d.registry import MODELS
     from mmdet3d.structures import Det3DDataSample, DepthInstance3DBoxes
@@ -100,6 +102,7 @@ def _model_and_batch(device, quick, backend):
         cfg.model.backbone.init_cfg = None  # no weights offline; the cost does not depend on them
         N, (H, W), (Ht, Wt) = 40, (240, 320), (120, 160)
     cfg.model.render_head.backend = backend
+    cfg.model.autocast = model_autocast
     torch.manual_seed(0)
     model = MODELS.build(cfg.model)
     model.init_weights()
@@ -122,9 +125,9 @@ def _model_and_batch(device, quick, backend):
     return model, inputs, [sample]
 
 
-def _train_iteration(device, quick, backend, amp=None):
+def _train_iteration(device, quick, backend, amp=None, model_autocast=None):
     from mvsdet.engine.profiling import PeakMemory
-    model, inputs, samples = _model_and_batch(device, quick, backend)
+    model, inputs, samples = _model_and_batch(device, quick, backend, model_autocast)
     with PeakMemory(device) as mem:
         t = time.perf_counter()
         with torch.autocast(device.type, dtype=amp or torch.bfloat16, enabled=amp is not None):
@@ -205,9 +208,12 @@ def amp(device, quick):
     module (cosine, relative L2) -- what mixed precision does to this model's training signal."""
     ref, ref_g = _train_iteration(device, quick, 'torch')
     out = dict(fp32=ref)
-    for dtype in (('bfloat16', 'float16') if device.type == 'cuda' else ('bfloat16',)):
-        got, got_g = _train_iteration(device, quick, 'torch', amp=getattr(torch, dtype))
-        out[dtype] = dict(got, loss_rel={k: abs(got['losses'][k] - v) / max(abs(v), 1e-12)
+    runs = [(dtype, dict(amp=getattr(torch, dtype))) for dtype in (
+        ('bfloat16', 'float16') if device.type == 'cuda' else ('bfloat16',))]
+    runs.append(('model_autocast_bfloat16', dict(model_autocast='bfloat16')))
+    for name, kw in runs:
+        got, got_g = _train_iteration(device, quick, 'torch', **kw)
+        out[name] = dict(got, loss_rel={k: abs(got['losses'][k] - v) / max(abs(v), 1e-12)
                                          for k, v in ref['losses'].items()},
                           grads={m: _compare_grads(got_g, ref_g, m + '.') for m in (
                               'backbone', 'neck', 'depth_neck', 'neck_3d', 'bbox_head',

@@ -9,6 +9,7 @@ from torch import nn
 from torch.utils.checkpoint import checkpoint
 
 from .. import geometry
+from .precision import conv_autocast, to_float
 
 PRIOR_SOURCES = ('features', 'image')
 COST_SAMPLES = ('seen', 'all')
@@ -102,7 +103,13 @@ class MVSNeck(BaseModule):
             channel of the regulariser. Why 'image' in the tiny configs: docs/method.md.
         view_chunk: reference views per cost-volume chunk (memory knob, results do not depend on it).
         with_cp: activation checkpointing of the regulariser (training memory).
+
+    Attribute ``autocast`` (None, or a torch dtype; :class:`MVSDet` sets it from its own
+    ``autocast``): the dtype the reduction and the regulariser's convolutions run at; the cost,
+    the prior, the softmax and the depths are float32 whatever it is.
     """
+
+    autocast = None
 
     def __init__(self, in_channels: int = 256, match_channels: int = 32, num_planes: int = 12,
                  depth_range=(0.2, 5.0), num_neighbors: int = 2, topk: int = 3,
@@ -305,11 +312,12 @@ class MVSNeck(BaseModule):
             raise ValueError("MVSNeck: prior_source='image' needs prior_feats (N, C, h, w) of "
                              f'the feature maps\' N={N}, h={h}, w={w}, got '
                              f'{None if prior_feats is None else tuple(prior_feats.shape)}')
-        if self.training:  # BatchNorm statistics over all views, as in an unchunked pass
-            f = self.reduce(feats)
-        else:  # running statistics: chunking is exact, and avoids a copy of all N input maps
-            f = torch.cat([self.reduce(feats[v0:v0 + self.view_chunk])
-                           for v0 in range(0, N, self.view_chunk)])
+        with conv_autocast(self.autocast, feats.device):
+            if self.training:  # BatchNorm statistics over all views, as in an unchunked pass
+                f = to_float(self.reduce(feats))
+            else:  # running statistics: chunking is exact, and avoids a copy of all N input maps
+                f = torch.cat([to_float(self.reduce(feats[v0:v0 + self.view_chunk]))
+                               for v0 in range(0, N, self.view_chunk)])
         nb = geometry.nearest_views(cam2world, self.num_neighbors).to(feats.device)
         logits, offsets = [], []
         for r0 in range(0, N, self.view_chunk):
@@ -335,10 +343,12 @@ class MVSNeck(BaseModule):
                 x[:, c0:c0 + t.shape[1]] = t
                 c0 += t.shape[1]
             del parts, cost, vis
-            if self.with_cp and self.training:
-                reg = checkpoint(self.regularizer, x, use_reentrant=False)
-            else:
-                reg = self.regularizer(x)
+            with conv_autocast(self.autocast, x.device):
+                if self.with_cp and self.training:
+                    reg = checkpoint(self.regularizer, x, use_reentrant=False)
+                else:
+                    reg = self.regularizer(x)
+            reg = to_float(reg)
             del x
             logit = reg[:, 0]
             if self.matching_prior:  # = self.prior(), on whichever features it matches

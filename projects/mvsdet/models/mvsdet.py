@@ -8,6 +8,8 @@ from mmdet3d.registry import MODELS
 from mmengine.logging import print_log
 
 from .. import geometry
+from .precision import (autocast_dtype, check_cpu_bf16, conv_autocast, norms_in_float32,
+                        to_float)
 
 
 @MODELS.register_module()
@@ -37,6 +39,11 @@ class MVSDet(Base3DDetector):
         warp_loss: a :class:`PhotometricWarpLoss` config (training only, needs a depth_neck):
             ``loss_warp``, each input view's nearest views warped onto it at MVSNeck's expected
             depth; None = off, the paper's losses (a deviation from the paper: docs/method.md).
+        autocast: None (float32) or 'bfloat16' / 'float16': the convolution stacks (backbone
+            and FPN, MVSNeck's reduction and 3D U-Net, the 3D neck, the head's convolutions)
+            run under ``torch.autocast`` at that dtype, on the inputs' device; everything
+            between them stays float32, and so do the normalisation layers inside them
+            (:mod:`mvsdet.models.precision`). Set on the depth neck and the head too.
     """
 
     # channels-last backbone input: oneDNN's CPU convolutions run faster on it; the values do not
@@ -50,7 +57,7 @@ class MVSDet(Base3DDetector):
                  feature_stride: int = 4, backbone_view_chunk: int = 20,
                  allow_scratch_backbone: bool = False, proposals_from_gt_depth: bool = False,
                  depth_supervision_weight: float = 0.0, detach_proposal_scores: bool = False,
-                 warp_loss=None, data_preprocessor=None, train_cfg=None,
+                 warp_loss=None, autocast=None, data_preprocessor=None, train_cfg=None,
                  test_cfg=None, init_cfg=None):
         super().__init__(data_preprocessor=data_preprocessor, init_cfg=init_cfg)
         self.backbone = MODELS.build(backbone)
@@ -85,6 +92,12 @@ class MVSDet(Base3DDetector):
         if warp_loss and self.depth_neck is None:
             raise ValueError('MVSDet: warp_loss needs a depth_neck (it warps at its depth)')
         self.warp_loss = MODELS.build(warp_loss) if warp_loss else None
+        self.autocast = autocast_dtype(autocast, 'MVSDet')
+        for m in (self.depth_neck, self.bbox_head):  # the stacks inside them run alike
+            if m is not None and hasattr(m, 'autocast'):
+                m.autocast = self.autocast
+        if self.autocast is not None:
+            norms_in_float32(self)
 
     def init_weights(self):
         try:
@@ -110,9 +123,11 @@ class MVSDet(Base3DDetector):
         ``with_stage0`` also the backbone's first output stage (N, C0, H/4, W/4), as a tuple."""
         outs = [None, None]
         for v0 in range(0, imgs.shape[0], self.backbone_view_chunk):
-            b = self.backbone(imgs[v0:v0 + self.backbone_view_chunk].contiguous(
-                memory_format=self.memory_format_2d))
-            xs = (self.neck(b)[0], b[0].detach()) if with_stage0 else (self.neck(b)[0],)
+            with conv_autocast(self.autocast, imgs.device):
+                b = self.backbone(imgs[v0:v0 + self.backbone_view_chunk].contiguous(
+                    memory_format=self.memory_format_2d))
+                xs = (self.neck(b)[0], b[0].detach()) if with_stage0 else (self.neck(b)[0],)
+            xs = to_float(xs)
             if v0 == 0 and xs[0].shape[0] == imgs.shape[0]:
                 return xs if with_stage0 else xs[0]
             for i, x in enumerate(xs):
@@ -184,6 +199,7 @@ class MVSDet(Base3DDetector):
         """-> 3D neck levels, valid masks (B, 1, X, Y, Z), origins (B, 3), per-scene dicts
         (see :meth:`lift_scene`)."""
         imgs = batch_inputs_dict['imgs']
+        check_cpu_bf16(self.autocast, imgs.device, 'MVSDet')
         # a NaN pixel would flow silently into every voxel that view sees: in predict mode that
         # means no detections and no error at all (training at least stops at the loss check)
         finite = torch.isfinite(imgs.flatten(2)).all(-1)  # (B, N)
@@ -202,8 +218,9 @@ class MVSDet(Base3DDetector):
             vols.append(v)
             valids.append(m)
             scenes.append(sc)
-        x = self.neck_3d(torch.stack(vols))
-        return x, torch.stack(valids), origins, scenes
+        with conv_autocast(self.autocast, imgs.device):
+            x = self.neck_3d(torch.stack(vols))
+        return to_float(x), torch.stack(valids), origins, scenes
 
     # -- modes --------------------------------------------------------------------------------------
     def loss(self, batch_inputs_dict: dict, batch_data_samples: List, **kwargs) -> dict:

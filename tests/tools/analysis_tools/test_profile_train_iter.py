@@ -46,17 +46,21 @@ def test_ceiling_counts_macs_as_torch_does():
     """Each ceiling case's multiply-accumulates against torch's own FLOP counter (2 FLOPs per
     multiply-accumulate; backward included), and the measured rates are finite and positive."""
     from torch.utils.flop_counter import FlopCounterMode
-    for name, run, macs in _tool().ceiling_cases():
+    small = dict(n=256, grid=(10, 10, 4))  # bf16 is emulated (slow) on CPUs without its kernels
+    for name, run, macs in _tool().ceiling_cases(**small):
         with FlopCounterMode(display=False) as counter:
             run()
         assert counter.get_total_flops() == 2 * macs, name
     threads = torch.get_num_threads()
     try:
         torch.set_num_threads(1)
-        got = _tool().ceiling(repeats=1)
+        got = _tool().ceiling(repeats=1, **small)
     finally:
         torch.set_num_threads(threads)
-    assert [k for k in got] == [c[0] for c in _tool().ceiling_cases()]
+    from mvsdet.models.precision import bf16_native
+    assert got.pop('bf16_native') is bf16_native()
+    assert [k for k in got] == [c[0] for c in _tool().ceiling_cases(**small)]
+    assert sum(k.endswith('_bf16') for k in got) == sum(k.endswith('_fp32') for k in got) == 3
     for v in got.values():
         assert v['s'] > 0 and abs(v['gmac_per_s'] - v['macs'] / v['s'] / 1e9) < 1e-9
 

@@ -29,3 +29,7 @@ def test_gpu_check_runs_on_cpu(tmp_path):
     assert steps['rasterizer']['status'] == 'skipped'
     amp = steps['amp']
     assert amp['status'] == 'ok' and amp['bfloat16']['loss_rel']['loss_render'] < 0.1
+    # the model's own conv-stack autocast runs too, and stays near float32 (random weights)
+    own = amp['model_autocast_bfloat16']
+    assert own['loss_rel']['loss_render'] < 0.1
+    assert own['grads']['depth_neck']['cosine'] > 0.9

@@ -14,6 +14,7 @@ from mmengine.structures import InstanceData
 from torch import nn
 
 from ... import geometry
+from ..precision import conv_autocast, to_float
 from .box_ops import nms_3d
 
 
@@ -35,7 +36,12 @@ class IndoorAnchorFreeHead(BaseModule):
         loss_bbox: an IoU loss on (x1, y1, z1, x2, y2, z2) for aligned boxes (mmdet3d
             ``AxisAlignedIoULoss``) or on [x, y, z, dx, dy, dz, yaw] for oriented ones
             (``TorchRotatedIoU3DLoss``).
+
+    Attribute ``autocast`` (None, or a torch dtype; :class:`MVSDet` sets it): the dtype of the
+    three output convolutions; the decoding, the assignment and the losses are float32.
     """
+
+    autocast = None
 
     def __init__(self, num_classes: int, in_channels: int, n_voxels, voxel_size,
                  n_levels: int = 3, with_yaw: bool = False, pts_assign_threshold: int = 27,
@@ -119,10 +125,11 @@ class IndoorAnchorFreeHead(BaseModule):
         """feats: per level (B, C, X_l, Y_l, Z_l) -> per level (cls, center, reg) volumes."""
         out = []
         for lvl, x in enumerate(feats):
-            reg = self.conv_reg(x)
+            with conv_autocast(self.autocast, x.device):
+                cls, ctr, reg = to_float((self.conv_cls(x), self.conv_center(x), self.conv_reg(x)))
             dist = torch.exp(self.scales[lvl](reg[:, :6]).clamp(max=6.0))
             reg = torch.cat([dist, reg[:, 6:]], 1)
-            out.append((self.conv_cls(x), self.conv_center(x), reg))
+            out.append((cls, ctr, reg))
         return out
 
     def _flatten(self, outs, origin, valids, b):

@@ -1,0 +1,93 @@
+"""Mixed precision for the convolution stacks only (``MVSDet(autocast=...)``).
+
+The model's time goes into convolutions: the 2D backbone and FPN, MVSNeck's matching reduction
+and 3D U-Net, the 3D neck and the head's output convolutions. Those run under ``torch.autocast``
+at the chosen dtype; what lies between them (camera math, plane-sweep warps, the variance cost,
+the sparse lifting, softmaxes, the rasterizer and every loss) gets float32 tensors and runs in
+float32, because each stack's outputs are cast back to float32 where the stack ends. That is
+narrower than wrapping the whole forward in autocast (what mmengine's ``AmpOptimWrapper`` does on
+a GPU), where every matmul and everything computed from a half-precision output would follow.
+Inside the stacks the normalisation layers take float32 inputs (:func:`norms_in_float32`):
+batch statistics over bf16 activations moved the released model's losses by up to 3.5 %
+(results/bf16_parity_cpu.json).
+"""
+import contextlib
+import warnings
+from typing import Optional, Union
+
+import torch
+from torch import nn
+
+AUTOCAST_DTYPES = ('bfloat16', 'float16')
+
+
+def autocast_dtype(name: Optional[str], owner: str) -> Optional[torch.dtype]:
+    """A config's ``autocast`` value (None, 'bfloat16' or 'float16') -> the torch dtype or None;
+    anything else raises a ValueError naming ``owner``."""
+    if name is None:
+        return None
+    if name not in AUTOCAST_DTYPES:
+        raise ValueError(f'{owner}: autocast must be None or one of {AUTOCAST_DTYPES}, got '
+                         f'{name!r}')
+    return getattr(torch, name)
+
+
+def bf16_native() -> bool:
+    """Whether oneDNN has native bfloat16 kernels on this CPU (AVX-512 BF16 or AMX). Without them
+    a bf16 convolution is emulated and runs tens of times slower than float32 (an AVX2 CPU)."""
+    try:
+        return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    except (AttributeError, RuntimeError):
+        return False
+
+
+def check_cpu_bf16(dtype: Optional[torch.dtype], device, owner: str) -> None:
+    """Warn once per process where ``dtype`` is bfloat16 on a CPU without native kernels."""
+    global _warned
+    if dtype is torch.bfloat16 and torch.device(device).type == 'cpu' and not _warned \
+            and not bf16_native():
+        _warned = True
+        warnings.warn(f"{owner}: autocast='bfloat16' on a CPU without native bfloat16 kernels "
+                      '(oneDNN reports none): the convolutions are emulated, many times slower '
+                      'than float32; set model.autocast=None on this machine')
+
+
+_warned = False
+
+
+def conv_autocast(dtype: Optional[torch.dtype], device: Union[str, torch.device]):
+    """The context a convolution stack runs in: ``torch.autocast`` at ``dtype`` on ``device``'s
+    type, or no context at all for None, so that an enclosing autocast (an AMP optimizer
+    wrapper's) still applies; a disabled ``torch.autocast`` would switch that one off."""
+    if dtype is None:
+        return contextlib.nullcontext()
+    return torch.autocast(torch.device(device).type, dtype=dtype)
+
+
+NORMS = (nn.modules.batchnorm._BatchNorm, nn.GroupNorm, nn.LayerNorm)
+
+
+def _float_inputs(module, args):
+    return to_float(args)
+
+
+def norms_in_float32(module: nn.Module) -> int:
+    """Make every normalisation layer in ``module`` cast its inputs to float32 (a forward
+    pre-hook): under autocast it then normalises in float32 and the next convolution casts
+    down again. -> the number of layers hooked."""
+    n = 0
+    for m in module.modules():
+        if isinstance(m, NORMS):
+            m.register_forward_pre_hook(_float_inputs)
+            n += 1
+    return n
+
+
+def to_float(x):
+    """Tensors (or nested lists / tuples of them) of a reduced float dtype -> float32; others as
+    they are. Where a convolution stack ends, so that what follows runs in float32."""
+    if isinstance(x, (list, tuple)):
+        return type(x)(to_float(t) for t in x)
+    if torch.is_tensor(x) and x.dtype in (torch.bfloat16, torch.float16):
+        return x.float()
+    return x

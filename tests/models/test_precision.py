@@ -1,0 +1,153 @@
+"""Mixed precision. Under an enclosing torch.autocast (an AMP optimizer wrapper's) the camera math
+stays float32 and the whole tiny model trains with finite values close to the float32 run; CPU
+autocast (bf16) stands in for the GPU's fp16/bf16 here: the same autocast rules route the same
+ops. With ``MVSDet(autocast='bfloat16')`` only the convolution stacks run in bf16, and losses
+and gradients on trained weights agree with float32's."""
+
+import pytest
+import torch
+from mvsdet import geometry
+from tests.conftest import ROOT
+from tests.models.test_mvsdet import _batch, _loss_and_grads
+
+# bf16 against float32 on trained weights (test_bf16_losses_and_gradients_agree_on_the_release)
+LOSS_RTOL = 0.02
+GRAD_COS = 0.99
+
+
+def test_projection_is_float32_under_autocast():
+    torch.manual_seed(0)
+    K = torch.tensor([[140., 0, 79.5], [0, 140., 59.5], [0, 0, 1]]).expand(3, 3, 3)
+    c2w = geometry.look_at(torch.randn(3, 3), torch.zeros(3, 3))
+    pts = torch.randn(500, 3) * 2
+    ref = geometry.project_points(pts, geometry.projection_matrices(K, c2w))
+    with torch.autocast('cpu', dtype=torch.bfloat16):
+        got = geometry.project_points(pts, geometry.projection_matrices(K, c2w))
+        plain = (K @ c2w[:, :3, :3]).dtype  # what autocast does to unprotected math
+    assert plain == torch.bfloat16
+    for a, b in zip(got, ref):
+        assert a.dtype == torch.float32
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
+
+
+def test_tiny_model_trains_under_autocast(tiny_split, tiny_model):
+    root, _ = tiny_split
+    model = tiny_model()
+    batch = _batch(root, model, test_mode=False)
+    x, s = batch['inputs'], batch['data_samples']
+
+    def run(amp):
+        model.zero_grad(set_to_none=True)
+        torch.manual_seed(1)
+        with torch.autocast('cpu', dtype=torch.bfloat16, enabled=amp):
+            losses = model(x, s, mode='loss')
+        total = sum(v for k, v in losses.items() if k.startswith('loss'))
+        total.backward()
+        grads = {n: p.grad.clone() for n, p in model.named_parameters() if p.grad is not None}
+        return losses, total.item(), grads
+    ref, ref_total, ref_grads = run(False)
+    got, total, grads = run(True)
+    assert got.keys() == ref.keys()
+    assert all(torch.isfinite(v).all() for v in got.values())
+    assert all(torch.isfinite(g).all() for g in grads.values())
+    assert grads.keys() == ref_grads.keys()
+    assert total == pytest.approx(ref_total, rel=0.05)
+    # the render loss runs through the float32 rasterizer: it stays close
+    assert got['loss_render'].item() == pytest.approx(ref['loss_render'].item(), rel=0.05)
+
+
+# -- MVSDet(autocast=...): only the convolution stacks run in reduced precision ------------------
+
+def test_conv_autocast_none_keeps_an_enclosing_autocast():
+    from mvsdet.models.precision import autocast_dtype, conv_autocast, to_float
+    conv = torch.nn.Conv2d(3, 4, 3)
+    x = torch.randn(1, 3, 8, 8)
+    with torch.autocast('cpu', dtype=torch.bfloat16):
+        with conv_autocast(None, x.device):  # an AMP wrapper's autocast still applies
+            assert conv(x).dtype == torch.bfloat16
+    with conv_autocast(torch.bfloat16, 'cpu'):
+        y = conv(x)
+    assert y.dtype == torch.bfloat16 and conv(x).dtype == torch.float32
+    a, (b, c) = to_float((y, [y.half(), torch.arange(3)]))
+    assert a.dtype == b.dtype == torch.float32 and c.dtype == torch.int64
+    assert autocast_dtype(None, 'X') is None and autocast_dtype('bfloat16', 'X') == torch.bfloat16
+    with pytest.raises(ValueError, match="X: autocast must be None or one of"):
+        autocast_dtype('bf16', 'X')
+
+
+def test_autocast_runs_the_conv_stacks_in_bf16_and_the_rest_in_float32(tiny_split, tiny_model):
+    """Hooks record the dtype of what each stage gets and gives: the backbone's, MVSNeck's
+    regulariser's and the 3D neck's convolutions are bf16; the depth, the lifting's inputs and
+    outputs, the head's outputs and every loss are float32."""
+    root, _ = tiny_split
+    model = tiny_model(options={'model.autocast': 'bfloat16'})
+    assert model.depth_neck.autocast == model.bbox_head.autocast == torch.bfloat16
+    batch = _batch(root, model, test_mode=False)
+    seen = {}
+
+    def hook(name):
+        def fn(m, args, out):
+            first = lambda t: t if torch.is_tensor(t) else first(t[0])  # noqa: E731
+            seen[name] = (first(args).dtype if args else None, first(out).dtype)
+        return fn
+    for name, m in [('backbone_conv', model.backbone.modules().__next__()),
+                    ('regulariser_conv', model.depth_neck.regularizer.head),
+                    ('neck_3d', model.neck_3d), ('backprojector', model.backprojector),
+                    ('head_cls', model.bbox_head.conv_cls)]:
+        m.register_forward_hook(hook(name))
+    depth = {}
+    model.depth_neck.register_forward_hook(lambda m, a, out: depth.update(out))
+    losses = model(**batch, mode='loss')
+    assert seen['backbone_conv'][1] == torch.bfloat16
+    assert seen['regulariser_conv'] == (torch.bfloat16, torch.bfloat16)
+    assert seen['neck_3d'] == (torch.float32, torch.bfloat16)
+    assert seen['backprojector'] == (torch.float32, torch.float32)
+    assert seen['head_cls'][1] == torch.bfloat16
+    assert all(v.dtype == torch.float32 for v in depth.values())
+    assert all(v.dtype == torch.float32 for v in losses.values())
+    outs = model.bbox_head(model.extract_feat(batch['inputs'], batch['data_samples'])[0])
+    assert all(t.dtype == torch.float32 for lvl in outs for t in lvl)
+
+
+def _cosines(got, want, groups):
+    """Per parameter group: the cosine of the concatenated gradients."""
+    out = {}
+    for g in groups:
+        keys = [k for k in want if k.startswith(g + '.')]
+        a = torch.cat([got[k].flatten() for k in keys])
+        b = torch.cat([want[k].flatten() for k in keys])
+        out[g] = torch.nn.functional.cosine_similarity(a, b, dim=0).item()
+    return out
+
+
+GROUPS = ('backbone', 'neck', 'depth_neck', 'neck_3d', 'bbox_head', 'render_head')
+
+
+@pytest.mark.parametrize('config', ['mvsdet', 'imvoxelnet', 'nerfdet'])
+def test_bf16_losses_and_gradients_agree_on_the_release(tiny_split, tiny_model, config):
+    """The released checkpoint (trained weights: what the gradients of a training run look like),
+    one training batch, float32 against ``autocast='bfloat16'``: every loss within LOSS_RTOL and
+    the gradient of every parameter group at a cosine of at least GRAD_COS with float32's. bf16
+    keeps 8 bits of mantissa (relative rounding 2^-9 = 0.2 %) per operand of each product; the
+    tolerances allow the effect of that on a sum of many terms and on the focal loss of a few
+    positives, and are an order of magnitude below what a stage wrongly left in bf16 (the
+    variance cost, the lifting) gives."""
+    import os.path as osp
+    from mmengine.runner import load_checkpoint
+    root, _ = tiny_split
+    ckpt = {'mvsdet': 'mvsdet_tiny_synthrooms.pth', 'imvoxelnet': 'imvoxelnet_tiny_synthrooms.pth',
+            'nerfdet': 'nerfdet_tiny_synthrooms.pth'}[config]
+    models = []
+    for amp in (None, 'bfloat16'):
+        m = tiny_model(config, options={'model.autocast': amp}, init=False)
+        load_checkpoint(m, osp.join(ROOT, 'checkpoints', ckpt), map_location='cpu',
+                        logger='silent')
+        models.append(m)
+    batch = _batch(root, models[0], test_mode=False, config=config)
+    (want, want_g), (got, got_g) = (_loss_and_grads(m, batch) for m in models)
+    for k, v in want.items():
+        if k.startswith('loss'):
+            assert got[k].item() == pytest.approx(v.item(), rel=LOSS_RTOL, abs=1e-4), k
+    cos = _cosines(got_g, want_g, [g for g in GROUPS if any(k.startswith(g + '.')
+                                                            for k in want_g)])
+    assert min(cos.values()) >= GRAD_COS, cos
