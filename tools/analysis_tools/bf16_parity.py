@@ -89,6 +89,9 @@ def main(argv=None):
     def build(autocast):
         c = copy.deepcopy(cfg.model)
         c.autocast = autocast
+        # the same initial weights for what the checkpoint does not hold (a release leaves out
+        # the training-only render head)
+        torch.manual_seed(0)
         m = MODELS.build(c)
         load_checkpoint(m, a.checkpoint, map_location='cpu', logger='silent')
         return m.train()
