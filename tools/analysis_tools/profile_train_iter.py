@@ -167,9 +167,18 @@ class _Variant:
                     **{f'{k}_s': v for k, v in phases.items()}, forward_modules_s=modules)
 
 
-def _record(path, name, line, command):
+def _cpu_model() -> str:
+    """The CPU's model name and core count, as /proc/cpuinfo gives them ('' elsewhere)."""
+    try:
+        with open('/proc/cpuinfo') as f:
+            names = [ln.split(':', 1)[1].strip() for ln in f if ln.startswith('model name')]
+    except OSError:
+        return ''
+    return f'{names[0]} x {len(names)}' if names else ''
+
+
+def _record(path, name, line):
     """Merge one config's before/after figures into the JSON file at ``path`` (atomically)."""
-    from mvsdet.engine.provenance import git_revision
     from mvsdet.io import atomic_write_bytes
     before, after = (line['variants'][k] for k in line['variants'])
     data = {}
@@ -179,7 +188,7 @@ def _record(path, name, line, command):
     data.update({f'{name}_s_per_iter_before': before['total_s'],
                  f'{name}_s_per_iter_after': after['total_s'],
                  f'{name}_speedup': before['total_s'] / after['total_s'],
-                 name: dict(line, command=command, revision=git_revision())})
+                 name: line})
     atomic_write_bytes(path, (json.dumps(data, indent=1) + '\n').encode())
 
 
@@ -286,11 +295,13 @@ def main(argv=None):
         line = dict(config=a.config, cfg_options=a.cfg_options or {}, threads=a.threads,
                     iters=n, data_s=data_s, variants=summaries,
                     speedup={k: base / v['total_s'] for k, v in summaries.items()}, **extra)
+    from mvsdet.engine.provenance import git_revision
+    command = 'python tools/analysis_tools/profile_train_iter.py ' + ' '.join(
+        shlex.quote(x) for x in (sys.argv[1:] if argv is None else argv))
+    line.update(command=command, revision=git_revision(), cpu=_cpu_model())
     print(json.dumps(line))
     if a.record:
-        command = 'python tools/analysis_tools/profile_train_iter.py ' + ' '.join(
-            shlex.quote(x) for x in (sys.argv[1:] if argv is None else argv))
-        _record(a.record, a.name, line, command)
+        _record(a.record, a.name, line)
         print(f'[profile] recorded {a.name} in {a.record}')
     return 0
 

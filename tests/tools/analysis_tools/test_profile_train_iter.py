@@ -42,6 +42,49 @@ def test_profile_reports_phases_and_modules(tiny_split, tmp_path, capsys):
     assert any(o['input_shapes'] for o in ops)
 
 
+def test_variants_run_side_by_side_and_are_recorded(tiny_split, tmp_path, capsys):
+    """Two settings of one config in one process: each has its own figures and options, the
+    speedup is the first's time over each one's, and --record merges the before / after keys
+    into the file beside what it held."""
+    import json
+    root, _ = tiny_split
+    rec = tmp_path / 'profile.json'
+    rec.write_text(json.dumps({'other_s_per_iter_before': 1.0}))
+    threads = torch.get_num_threads()
+    try:
+        assert _tool().main(['--data-root', root, '--batches', '1', '--repeats', '1',
+                             '--threads', '1', '--work-dir', str(tmp_path),
+                             '--cfg-options',
+                             'train_dataloader.dataset.ann_file=synthrooms_infos_tiny.pkl',
+                             '--variant', 'with_render',
+                             '--variant', 'no_render', 'model.render_head=None',
+                             '--record', str(rec), '--name', 'tiny']) == 0
+    finally:
+        torch.set_num_threads(threads)
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-2])
+    v = out['variants']
+    assert list(v) == ['with_render', 'no_render']
+    assert v['with_render']['options'] == {} and v['no_render']['options'] == {
+        'model.render_head': None}
+    assert all(x['total_s'] > 0 and x['forward_modules_s']['backbone'] > 0 for x in v.values())
+    assert out['speedup']['with_render'] == 1.0
+    assert out['speedup']['no_render'] == pytest.approx(
+        v['with_render']['total_s'] / v['no_render']['total_s'])
+    assert out['command'].startswith('python tools/analysis_tools/profile_train_iter.py')
+    got = json.loads(rec.read_text())
+    assert got['other_s_per_iter_before'] == 1.0
+    assert got['tiny_s_per_iter_before'] == v['with_render']['total_s']
+    assert got['tiny_s_per_iter_after'] == v['no_render']['total_s']
+    assert got['tiny_speedup'] == pytest.approx(out['speedup']['no_render'])
+    assert got['tiny']['variants'] == v
+
+
+def test_record_needs_two_variants(tmp_path):
+    with pytest.raises(SystemExit, match='exactly two --variant'):
+        _tool().main(['--data-root', str(tmp_path), '--record', str(tmp_path / 'x.json'),
+                      '--name', 'x', '--variant', 'a'])
+
+
 def test_ceiling_counts_macs_as_torch_does():
     """Each ceiling case's multiply-accumulates against torch's own FLOP counter (2 FLOPs per
     multiply-accumulate; backward included), and the measured rates are finite and positive."""
