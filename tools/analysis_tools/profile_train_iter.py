@@ -83,12 +83,18 @@ def ceiling_cases(n: int = 2048, grid=(40, 40, 16)):
 def ceiling(repeats: int = 5, **sizes) -> dict:
     """The rate of each of ``ceiling_cases(**sizes)`` on the current threads: {name: dict(macs,
     s, gmac_per_s)}, s the median of ``repeats`` runs after 2 warm-ups; and ``bf16_native``.
-    Without native bf16 kernels the bf16 cases run once, after one warm-up: emulated, each takes
-    tens of seconds at the default sizes."""
+    Without native bf16 kernels the bf16 cases are emulated (minutes at the default sizes): they
+    run once, after one warm-up, at an eighth of the work (n / 2, the grid halved per axis; the
+    names say the sizes)."""
     from mvsdet.models.precision import bf16_native
     native = bf16_native()
+    cases = [c for c in ceiling_cases(**sizes) if native or c[0].endswith('_fp32')]
+    if not native:
+        n, grid = sizes.get('n', 2048), sizes.get('grid', (40, 40, 16))
+        cases += [c for c in ceiling_cases(max(n // 2, 2), tuple(max(g // 2, 1) for g in grid))
+                  if c[0].endswith('_bf16')]
     out = {}
-    for name, run, macs in ceiling_cases(**sizes):
+    for name, run, macs in cases:
         slow = name.endswith('_bf16') and not native
         for _ in range(1 if slow else 2):
             run()

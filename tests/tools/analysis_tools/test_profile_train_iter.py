@@ -102,8 +102,9 @@ def test_ceiling_counts_macs_as_torch_does():
         torch.set_num_threads(threads)
     from mvsdet.models.precision import bf16_native
     assert got.pop('bf16_native') is bf16_native()
-    assert [k for k in got] == [c[0] for c in _tool().ceiling_cases(**small)]
-    assert sum(k.endswith('_bf16') for k in got) == sum(k.endswith('_fp32') for k in got) == 3
+    fp32 = [c[0] for c in _tool().ceiling_cases(**small) if c[0].endswith('_fp32')]
+    assert [k for k in got if k.endswith('_fp32')] == fp32
+    assert sum(k.endswith('_bf16') for k in got) == 3
     for v in got.values():
         assert v['s'] > 0 and abs(v['gmac_per_s'] - v['macs'] / v['s'] / 1e9) < 1e-9
 
