@@ -6,8 +6,10 @@ how several settings of the same config compare, measured side by side in one pr
         [--batches 5] [--repeats 2] [--threads 2] [--ops N] [--ceiling] [--work-dir DIR]
         [--cfg-options k=v ...] [--variant NAME [k=v ...]] ... [--record FILE --name NAME]
 
-The first batch warms up and is not timed; the others are run ``--repeats`` times (the weights
-move: it is a training step). The render head's loss is called through ``loss``, not
+The first batch warms up and is not timed; torch's FLOP counter counts its multiply-accumulates
+(forward and backward: those of convolutions and matrix products), which, over the timed
+iterations' time, gives the rate the step reaches (compare ``--ceiling``). The other batches are
+run ``--repeats`` times (the weights move: it is a training step). The render head's loss is called through ``loss``, not
 ``forward``, so it is part of "forward rest". Prints a table per variant and, last, one JSON
 line. Time it on a quiet machine: another process on the cores changes every figure.
 
@@ -169,7 +171,9 @@ class _Variant:
         phases = {k: v / n for k, v in self.phase_s.items()}
         modules = {k: v / n for k, v in sorted(self.module_s.items(), key=lambda kv: -kv[1])}
         modules['forward rest'] = phases['forward'] - sum(modules.values())
-        return dict(options=self.options, total_s=sum(phases.values()),
+        total = sum(phases.values())
+        return dict(options=self.options, total_s=total, gmac_per_iter=self.gmac,
+                    gmac_per_s=self.gmac / total,
                     **{f'{k}_s': v for k, v in phases.items()}, forward_modules_s=modules)
 
 
@@ -261,7 +265,13 @@ def main(argv=None):
             if prof is not None:
                 prof.start()
         for r in (runs if k % 2 == 0 else runs[::-1]):
-            r.step(batch)
+            if k == 0:  # the warm-up step also counts the multiply-accumulates of a step
+                from torch.utils.flop_counter import FlopCounterMode
+                with FlopCounterMode(display=False) as counter:
+                    r.step(batch)
+                r.gmac = counter.get_total_flops() / 2e9
+            else:
+                r.step(batch)
     n = len(order) - 1
     ops = []
     if prof is not None:
@@ -279,7 +289,9 @@ def main(argv=None):
             print(f'-- {name} {sm["options"]}: {base / sm["total_s"]:.2f}x the first')
         for k in ('forward', 'backward', 'step'):
             print(f'{k:<10} {sm[k + "_s"]:.3f} s')
-        print(f'{"total":<10} {sm["total_s"]:.3f} s/iter')
+        print(f'{"total":<10} {sm["total_s"]:.3f} s/iter; {sm["gmac_per_iter"]:.1f} G '
+              f'multiply-accumulates per iteration (torch\'s FLOP counter, the warm-up step), '
+              f'{sm["gmac_per_s"]:.1f} G/s')
         print('forward by module: ' + ', '.join(f'{k} {v:.3f}'
                                                  for k, v in sm['forward_modules_s'].items()))
     if ops:

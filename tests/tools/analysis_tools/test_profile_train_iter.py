@@ -26,6 +26,8 @@ def test_profile_reports_phases_and_modules(tiny_split, tmp_path, capsys):
         torch.set_num_threads(threads)
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert out['iters'] == 1 and out['threads'] == 1 and out['total_s'] > 0
+    assert out['gmac_per_iter'] > 0
+    assert out['gmac_per_s'] == pytest.approx(out['gmac_per_iter'] / out['total_s'])
     assert abs(out['total_s'] - out['forward_s'] - out['backward_s'] - out['step_s']) < 1e-9
     mods = out['forward_modules_s']
     for name in ('backbone', 'depth_neck', 'backprojector', 'neck_3d', 'bbox_head'):
