@@ -7,9 +7,9 @@ the sparse lifting, softmaxes, the rasterizer and every loss) gets float32 tenso
 float32, because each stack's outputs are cast back to float32 where the stack ends. That is
 narrower than wrapping the whole forward in autocast (what mmengine's ``AmpOptimWrapper`` does on
 a GPU), where every matmul and everything computed from a half-precision output would follow.
-Inside the stacks the normalisation layers take float32 inputs (:func:`norms_in_float32`):
-batch statistics over bf16 activations moved the released model's losses by up to 3.5 %
-(results/bf16_parity_cpu.json).
+Inside the stacks the normalisation layers take float32 inputs (:func:`norms_in_float32`), as
+mixed-precision training usually keeps batch statistics; on the releases' val batches this made
+no measurable difference either way (docs/results.md, "Mixed precision").
 """
 import contextlib
 import warnings
