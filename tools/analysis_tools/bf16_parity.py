@@ -19,7 +19,6 @@ checkpoint's sha256). On a CPU without native bf16 kernels the bf16 rows are emu
 """
 import argparse
 import copy
-import hashlib
 import json
 import os.path as osp
 import shlex
@@ -29,14 +28,6 @@ ROOT = osp.dirname(osp.dirname(osp.dirname(osp.abspath(__file__))))
 GROUPS = ('backbone', 'neck', 'depth_neck', 'backprojector', 'neck_3d', 'bbox_head',
           'render_head')
 VARIANTS = ('fp32_input_rounded', 'bf16', 'bf16_norms_bf16')
-
-
-def _sha256(path):
-    h = hashlib.sha256()
-    with open(path, 'rb') as f:
-        for block in iter(lambda: f.read(1 << 20), b''):
-            h.update(block)
-    return h.hexdigest()
 
 
 def compare(got, want, got_g, want_g):
@@ -78,7 +69,7 @@ def main(argv=None):
     from mmengine.registry import init_default_scope
     from mmengine.runner import load_checkpoint
 
-    from mvsdet.engine.provenance import git_revision
+    from mvsdet.engine.provenance import file_sha256, git_revision
     from mvsdet.io import atomic_write_bytes
     from mvsdet.models.precision import NORMS
     init_default_scope('mmdet3d')
@@ -112,7 +103,7 @@ def main(argv=None):
     for mod in plain.modules():  # undo norms_in_float32: plain autocast over the stacks
         if isinstance(mod, NORMS):
             mod._forward_pre_hooks.clear()
-    meta = dict(config=a.config, checkpoint=a.checkpoint, checkpoint_sha256=_sha256(a.checkpoint),
+    meta = dict(config=a.config, checkpoint=a.checkpoint, checkpoint_sha256=file_sha256(a.checkpoint),
                 ann_file=a.ann_file, revision=git_revision(),
                 command='python tools/analysis_tools/bf16_parity.py ' + ' '.join(
                     shlex.quote(x) for x in (sys.argv[1:] if argv is None else argv)),

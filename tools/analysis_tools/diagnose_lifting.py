@@ -32,15 +32,6 @@ from mmengine.config import DictAction
 ROOT = osp.dirname(osp.dirname(osp.dirname(osp.abspath(__file__))))
 
 
-def file_sha256(path: str) -> str:
-    import hashlib
-    h = hashlib.sha256()
-    with open(path, 'rb') as f:
-        for block in iter(lambda: f.read(1 << 20), b''):
-            h.update(block)
-    return h.hexdigest()
-
-
 def auc(pos: torch.Tensor, neg: torch.Tensor):
     """pos (A,), neg (B,) scores -> P(pos > neg) + P(pos == neg) / 2 over all A x B pairs (the
     Mann-Whitney statistic, exactly, by sorting), or None if either is empty."""
@@ -177,7 +168,7 @@ def main(argv=None):
     total = summarise(*(torch.cat(v) for v in pooled.values()))
     print(f'pooled over {len(rows)} scenes: {_line(total)}')
     # the path alone does not say which weights: a release can be replaced under its name
-    from mvsdet.engine.provenance import git_revision
+    from mvsdet.engine.provenance import file_sha256, git_revision
     command = ' '.join(['python', 'tools/analysis_tools/diagnose_lifting.py']
                        + (sys.argv[1:] if argv is None else list(argv)))
     print(json.dumps(dict(command=command, git_rev=git_revision(), config=a.config,

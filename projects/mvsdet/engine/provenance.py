@@ -1,4 +1,5 @@
 """Where a measurement came from: the code revision that results files and releases record."""
+import hashlib
 import os.path as osp
 import subprocess
 from typing import Optional
@@ -21,3 +22,13 @@ def git_revision(root: str = REPO_ROOT) -> Optional[str]:
     except Exception:  # noqa: BLE001  (no git, not a checkout)
         return None
     return rev + '+dirty' if dirty else rev
+
+
+def file_sha256(path: str) -> str:
+    """The sha256 of a file's bytes (hex), read in 1 MiB blocks: which checkpoint a figure came
+    from."""
+    h = hashlib.sha256()
+    with open(path, 'rb') as f:
+        for block in iter(lambda: f.read(1 << 20), b''):
+            h.update(block)
+    return h.hexdigest()
