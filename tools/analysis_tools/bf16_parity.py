@@ -103,7 +103,8 @@ def main(argv=None):
     for mod in plain.modules():  # undo norms_in_float32: plain autocast over the stacks
         if isinstance(mod, NORMS):
             mod._forward_pre_hooks.clear()
-    meta = dict(config=a.config, checkpoint=a.checkpoint, checkpoint_sha256=file_sha256(a.checkpoint),
+    meta = dict(config=a.config, checkpoint=a.checkpoint,
+                checkpoint_sha256=file_sha256(a.checkpoint),
                 ann_file=a.ann_file, revision=git_revision(),
                 command='python tools/analysis_tools/bf16_parity.py ' + ' '.join(
                     shlex.quote(x) for x in (sys.argv[1:] if argv is None else argv)),

@@ -9,9 +9,10 @@ how several settings of the same config compare, measured side by side in one pr
 The first batch warms up and is not timed; torch's FLOP counter counts its multiply-accumulates
 (forward and backward: those of convolutions and matrix products), which, over the timed
 iterations' time, gives the rate the step reaches (compare ``--ceiling``). The other batches are
-run ``--repeats`` times (the weights move: it is a training step). The render head's loss is called through ``loss``, not
-``forward``, so it is part of "forward rest". Prints a table per variant and, last, one JSON
-line. Time it on a quiet machine: another process on the cores changes every figure.
+run ``--repeats`` times (the weights move: it is a training step). The render head's loss is
+called through ``loss``, not ``forward``, so it is part of "forward rest". Prints a table per
+variant and, last, one JSON line. Time it on a quiet machine: another process on the cores
+changes every figure.
 
 ``--variant NAME k=v ...`` (repeatable) adds a setting: the config with ``--cfg-options`` and
 then the variant's own options. Each variant builds its own model from the same seed and its
