@@ -9,8 +9,14 @@ from mmengine.registry import init_default_scope
 
 init_default_scope('mmdet3d')  # as every config does (default_scope)
 
-# Tests are deterministic and fast on 2 cores.
-torch.set_num_threads(min(2, os.cpu_count() or 1))
+# Tests are deterministic and fast on 2 cores. Under pytest-xdist (`make test` runs one worker per
+# core) each worker, and every tool a test starts, takes one thread: two workers of two threads
+# on two cores would contend, and a worker often waits on a subprocess importing the stack.
+if os.environ.get('PYTEST_XDIST_WORKER'):
+    os.environ['OMP_NUM_THREADS'] = '1'
+    torch.set_num_threads(1)
+else:
+    torch.set_num_threads(min(2, os.cpu_count() or 1))
 
 
 @pytest.fixture(autouse=True)

@@ -331,6 +331,30 @@ def test_channels_last_backbone_changes_nothing(tiny_split, tiny_model, monkeypa
     _assert_close_in_norm({**f, **g}, {**wf, **wg}, 1e-9, 0.0)
 
 
+def test_channels_last_3d_changes_nothing(tiny_split, tiny_model):
+    """The 3D neck and the head convolve a channels-last volume (``channels_last_3d=True``)
+    and compute the same training step as on the contiguous layout: in float64, in
+    train mode (the 3D neck's BatchNorm on batch statistics), every loss to 1e-10 and every
+    gradient to 1e-9 of its norm (rounding there is ~1e-15; a layout bug is O(1)). The render
+    and warp branches, which never see the volume, are off."""
+    root, _ = tiny_split
+    off = {'model.render_head': None, 'model.warp_loss': None}
+    models = {cl: tiny_model(options={**off, 'model.channels_last_3d': cl}).double()
+              for cl in (True, False)}
+    layouts = []
+    for cl, m in models.items():
+        m.neck_3d.register_forward_pre_hook(lambda mod, args, cl=cl: layouts.append(
+            (cl, args[0].is_contiguous(memory_format=torch.channels_last_3d))))
+    batch = _to_double(_batch(root, models[True], test_mode=False))
+    got, want = (_loss_and_grads(models[cl], batch) for cl in (True, False))
+    # a volume of one channel per voxel would be both layouts at once: this one is not
+    assert layouts == [(True, True), (False, False)]
+    assert len(got[1]) > 100 and any(k.startswith('neck_3d.') for k in got[1])
+    _assert_same_training_step(got, want, 1e-10, 1e-9)
+    with pytest.raises(ValueError, match='channels_last_3d must be True or False'):
+        tiny_model(options={'model.channels_last_3d': 'yes'})
+
+
 @pytest.mark.parametrize('detach', [False, True])
 def test_detach_proposal_scores_cuts_detection_from_the_depth(tiny_split, tiny_model, detach):
     """The diagnostic switch: with it the detection loss no longer reaches MVSNeck (without it,

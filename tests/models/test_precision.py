@@ -7,6 +7,7 @@ and gradients on trained weights agree with float32's."""
 import pytest
 import torch
 from mvsdet import geometry
+from mvsdet.models.precision import compare_gradients
 from tests.conftest import ROOT
 from tests.models.test_mvsdet import _batch, _loss_and_grads
 
@@ -117,20 +118,6 @@ def test_autocast_runs_the_conv_stacks_in_bf16_and_the_rest_in_float32(tiny_spli
     assert all(t.dtype == torch.float32 for lvl in outs for t in lvl)
 
 
-def _cosines(got, want, groups):
-    """Per parameter group: the cosine of the concatenated gradients."""
-    out = {}
-    for g in groups:
-        keys = [k for k in want if k.startswith(g + '.')]
-        a = torch.cat([got[k].flatten() for k in keys])
-        b = torch.cat([want[k].flatten() for k in keys])
-        out[g] = torch.nn.functional.cosine_similarity(a, b, dim=0).item()
-    return out
-
-
-GROUPS = ('backbone', 'neck', 'depth_neck', 'neck_3d', 'bbox_head', 'render_head')
-
-
 def test_bf16_losses_and_gradients_agree_on_the_release(tiny_split, tiny_model):
     """The released MVSDet-tiny (trained weights: the gradients of a training run, not of a
     random net), one training batch, float32 against ``autocast='bfloat16'``: every loss within
@@ -155,8 +142,31 @@ def test_bf16_losses_and_gradients_agree_on_the_release(tiny_split, tiny_model):
     batch = _batch(root, models[0], test_mode=False)
     (want, want_g), (got, got_g) = (_loss_and_grads(m, batch) for m in models)
     rel = {k: got[k].item() / v.item() - 1 for k, v in want.items() if k.startswith('loss')}
-    cos = _cosines(got_g, want_g, [g for g in GROUPS if any(k.startswith(g + '.')
-                                                            for k in want_g)])
+    cos = {g: c['cosine'] for g, c in compare_gradients(got_g, want_g).items()}
     assert max(abs(r) for r in rel.values()) <= LOSS_RTOL, (rel, cos)
     assert cos['backbone'] >= BACKBONE_COS, (rel, cos)
     assert min(v for k, v in cos.items() if k != 'backbone') >= GRAD_COS, (rel, cos)
+
+
+def test_compare_gradients_per_group_against_numpy():
+    """Groups are name prefixes up to the dot ('neck' is not 'neck_3d'); each group's figures
+    against numpy on its gradients concatenated by hand; a group with no parameters is left
+    out, and a gradient on one side only is an error."""
+    import numpy as np
+    g = torch.Generator().manual_seed(4)
+    want = {'neck.w': torch.randn(3, 4, generator=g), 'neck.b': torch.randn(4, generator=g),
+            'neck_3d.w': torch.randn(5, generator=g)}
+    got = {'neck.w': want['neck.w'] * 2, 'neck.b': -want['neck.b'],
+           'neck_3d.w': want['neck_3d.w'] + 0.1}
+    out = compare_gradients(got, want, ('neck', 'neck_3d', 'render_head'))
+    assert set(out) == {'neck', 'neck_3d'}
+    for grp, names in (('neck', ['neck.w', 'neck.b']), ('neck_3d', ['neck_3d.w'])):
+        a = np.concatenate([got[k].numpy().ravel() for k in names]).astype(np.float64)
+        b = np.concatenate([want[k].numpy().ravel() for k in names]).astype(np.float64)
+        cos = a @ b / np.linalg.norm(a) / np.linalg.norm(b)
+        assert out[grp]['cosine'] == pytest.approx(cos, abs=1e-6)
+        assert out[grp]['rel_l2'] == pytest.approx(np.linalg.norm(a - b) / np.linalg.norm(b),
+                                                   rel=1e-6)
+    assert out['neck_3d']['cosine'] < 1 and out['neck']['cosine'] < 0.99
+    with pytest.raises(KeyError, match="gradients of 'neck' only on one side"):
+        compare_gradients({'neck.w': got['neck.w']}, want, ('neck',))

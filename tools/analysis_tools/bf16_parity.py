@@ -25,27 +25,16 @@ import shlex
 import sys
 
 ROOT = osp.dirname(osp.dirname(osp.dirname(osp.abspath(__file__))))
-GROUPS = ('backbone', 'neck', 'depth_neck', 'backprojector', 'neck_3d', 'bbox_head',
-          'render_head')
 VARIANTS = ('fp32_input_rounded', 'bf16', 'bf16_norms_bf16')
 
 
 def compare(got, want, got_g, want_g):
     """Loss dicts and gradient dicts -> (relative loss differences, per-group gradient cosine
     and relative L2 norm of the difference)."""
-    import torch
+    from mvsdet.models.precision import compare_gradients
     rel = {k: (float(got[k]) - float(v)) / max(abs(float(v)), 1e-12)
            for k, v in want.items() if k.startswith('loss')}
-    groups = {}
-    for g in GROUPS:
-        keys = [k for k in want_g if k.startswith(g + '.')]
-        if not keys:
-            continue
-        a = torch.cat([got_g[k].flatten() for k in keys])
-        b = torch.cat([want_g[k].flatten() for k in keys])
-        groups[g] = dict(cosine=float(torch.nn.functional.cosine_similarity(a, b, dim=0)),
-                         rel_l2=float((a - b).norm() / b.norm().clamp(min=1e-30)))
-    return rel, groups
+    return rel, compare_gradients(got_g, want_g)
 
 
 def main(argv=None):

@@ -143,17 +143,8 @@ def _train_iteration(device, quick, backend, amp=None, model_autocast=None):
                 losses={k: float(v.detach()) for k, v in losses.items()}), grads
 
 
-def _compare_grads(a, b, prefix):
-    keys = [k for k in a if k.startswith(prefix) and k in b]
-    if not keys:
-        return None
-    x = torch.cat([a[k].flatten() for k in keys])
-    y = torch.cat([b[k].flatten() for k in keys])
-    return dict(cosine=float(torch.nn.functional.cosine_similarity(x, y, dim=0)),
-                rel_l2=float((x - y).norm() / y.norm().clamp(min=1e-30)))
-
-
 def train_step(device, quick):
+    from mvsdet.models.precision import compare_gradients
     out = {}
     ref, ref_g = _train_iteration(device, quick, 'torch')
     out['torch'] = ref
@@ -168,8 +159,7 @@ def train_step(device, quick):
     out['compare'] = dict(
         loss_render_rel=abs(gs['losses']['loss_render'] - ref['losses']['loss_render'])
         / max(abs(ref['losses']['loss_render']), 1e-12),
-        render_head_grads=_compare_grads(gs_g, ref_g, 'render_head.'),
-        depth_neck_grads=_compare_grads(gs_g, ref_g, 'depth_neck.'))
+        grads=compare_gradients(gs_g, ref_g, ('render_head', 'depth_neck')))
     return out
 
 
@@ -206,6 +196,7 @@ def rasterizer(device):
 def amp(device, quick):
     """Autocast against float32 on the same batch and weights: losses, and gradient agreement per
     module (cosine, relative L2) -- what mixed precision does to this model's training signal."""
+    from mvsdet.models.precision import compare_gradients
     ref, ref_g = _train_iteration(device, quick, 'torch')
     out = dict(fp32=ref)
     runs = [(dtype, dict(amp=getattr(torch, dtype))) for dtype in (
@@ -215,9 +206,7 @@ def amp(device, quick):
         got, got_g = _train_iteration(device, quick, 'torch', **kw)
         out[name] = dict(got, loss_rel={k: abs(got['losses'][k] - v) / max(abs(v), 1e-12)
                                          for k, v in ref['losses'].items()},
-                          grads={m: _compare_grads(got_g, ref_g, m + '.') for m in (
-                              'backbone', 'neck', 'depth_neck', 'neck_3d', 'bbox_head',
-                              'render_head')})
+                          grads=compare_gradients(got_g, ref_g))
     return out
 
 

@@ -44,12 +44,15 @@ class MVSDet(Base3DDetector):
             run under ``torch.autocast`` at that dtype, on the inputs' device; everything
             between them stays float32, and so do the normalisation layers inside them
             (:mod:`mvsdet.models.precision`). Set on the depth neck and the head too.
+        channels_last_3d: True = the voxel volume enters the 3D neck channels-last, so that the
+            3D neck and the head convolve in oneDNN's channels-last layout; False (default) =
+            the contiguous layout. The same function either way, up to float rounding
+            (docs/results.md, "Training speed on the CPU", has what it saves).
     """
 
     # channels-last backbone input: oneDNN's CPU convolutions run faster on it; the values do not
     # change beyond float rounding (tests/models/test_mvsdet.py compares with the default
-    # layout). Not for the 3D neck: little faster there, and its train-mode BatchNorm reduces in
-    # another order, which moves the gradients beyond rounding
+    # layout)
     memory_format_2d = torch.channels_last
 
     def __init__(self, backbone, neck, backprojector, neck_3d, bbox_head, n_voxels, voxel_size,
@@ -57,7 +60,8 @@ class MVSDet(Base3DDetector):
                  feature_stride: int = 4, backbone_view_chunk: int = 20,
                  allow_scratch_backbone: bool = False, proposals_from_gt_depth: bool = False,
                  depth_supervision_weight: float = 0.0, detach_proposal_scores: bool = False,
-                 warp_loss=None, autocast=None, data_preprocessor=None, train_cfg=None,
+                 warp_loss=None, autocast=None, channels_last_3d: bool = False,
+                 data_preprocessor=None, train_cfg=None,
                  test_cfg=None, init_cfg=None):
         super().__init__(data_preprocessor=data_preprocessor, init_cfg=init_cfg)
         self.backbone = MODELS.build(backbone)
@@ -93,6 +97,11 @@ class MVSDet(Base3DDetector):
             raise ValueError('MVSDet: warp_loss needs a depth_neck (it warps at its depth)')
         self.warp_loss = MODELS.build(warp_loss) if warp_loss else None
         self.autocast = autocast_dtype(autocast, 'MVSDet')
+        if not isinstance(channels_last_3d, bool):
+            raise ValueError('MVSDet: channels_last_3d must be True or False, got '
+                             f'{channels_last_3d!r}')
+        self.memory_format_3d = (torch.channels_last_3d if channels_last_3d
+                                 else torch.contiguous_format)
         for m in (self.depth_neck, self.bbox_head):  # the stacks inside them run alike
             if m is not None and hasattr(m, 'autocast'):
                 m.autocast = self.autocast
@@ -219,7 +228,7 @@ class MVSDet(Base3DDetector):
             valids.append(m)
             scenes.append(sc)
         with conv_autocast(self.autocast, imgs.device):
-            x = self.neck_3d(torch.stack(vols))
+            x = self.neck_3d(torch.stack(vols).contiguous(memory_format=self.memory_format_3d))
         return to_float(x), torch.stack(valids), origins, scenes
 
     # -- modes --------------------------------------------------------------------------------------

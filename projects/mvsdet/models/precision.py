@@ -91,3 +91,30 @@ def to_float(x):
     if torch.is_tensor(x) and x.dtype in (torch.bfloat16, torch.float16):
         return x.float()
     return x
+
+
+# MVSDet's parts that hold parameters, in the order the forward runs them
+PARAMETER_GROUPS = ('backbone', 'neck', 'depth_neck', 'backprojector', 'neck_3d', 'bbox_head',
+                    'render_head')
+
+
+def compare_gradients(got: dict, want: dict, groups=PARAMETER_GROUPS) -> dict:
+    """Two ``{parameter name: gradient}`` dicts -> per group (a name prefix such as 'backbone',
+    matched as 'backbone.'): the cosine between the group's gradients concatenated, and the
+    L2 norm of their difference relative to ``want``'s, as ``{group: {'cosine', 'rel_l2'}}``.
+    A group without parameters in ``want`` is left out. How far a lower precision (or another
+    kernel) turns a training step, one number per part of the model."""
+    out = {}
+    for g in groups:
+        keys = [k for k in want if k.startswith(g + '.')]
+        if not keys:
+            continue
+        missing = [k for k in keys if k not in got]
+        if missing:
+            raise KeyError(f'compare_gradients: {len(missing)} gradients of {g!r} only on one '
+                           f'side, e.g. {missing[0]!r}')
+        a = torch.cat([got[k].flatten().double() for k in keys])
+        b = torch.cat([want[k].flatten().double() for k in keys])
+        out[g] = dict(cosine=float(torch.nn.functional.cosine_similarity(a, b, dim=0)),
+                      rel_l2=float((a - b).norm() / b.norm().clamp(min=1e-30)))
+    return out
