@@ -16,8 +16,11 @@ $(STAMP): requirements/constraints.txt requirements/build.txt requirements/weigh
 	@bash tools/misc/setup_env.sh "$(PYTHON)" "$(VENV)"
 	@touch $(STAMP)
 
+# one pytest worker per core, at most 4 (each holds a few GB at its peak); TEST_WORKERS=0 runs
+# the suite in one process
+TEST_WORKERS ?= $(shell n=$$(nproc); echo $$(( n < 4 ? n : 4 )))
 test: setup
-	$(PY) -m pytest tests -q -p no:cacheprovider
+	$(PY) -m pytest tests -q -p no:cacheprovider $(if $(filter-out 0 1,$(TEST_WORKERS)),-n $(TEST_WORKERS))
 
 demo: setup
 	$(PY) tools/demo.py $(DEMO_ARGS)

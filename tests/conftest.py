@@ -9,14 +9,14 @@ from mmengine.registry import init_default_scope
 
 init_default_scope('mmdet3d')  # as every config does (default_scope)
 
-# Tests are deterministic and fast on 2 cores. Under pytest-xdist (`make test` runs one worker per
-# core) each worker, and every tool a test starts, takes one thread: two workers of two threads
-# on two cores would contend, and a worker often waits on a subprocess importing the stack.
-if os.environ.get('PYTEST_XDIST_WORKER'):
-    os.environ['OMP_NUM_THREADS'] = '1'
-    torch.set_num_threads(1)
-else:
-    torch.set_num_threads(min(2, os.cpu_count() or 1))
+# Tests are deterministic and fast on 2 cores. Under pytest-xdist (`make test` runs up to one
+# worker per core) the cores are shared out among the workers, and every tool a test starts gets
+# its worker's share: two workers of two threads on two cores would contend.
+_workers = int(os.environ.get('PYTEST_XDIST_WORKER_COUNT', '1'))
+THREADS = max(1, min(2, (os.cpu_count() or 1) // _workers))
+if _workers > 1:
+    os.environ['OMP_NUM_THREADS'] = str(THREADS)
+torch.set_num_threads(THREADS)
 
 
 @pytest.fixture(autouse=True)

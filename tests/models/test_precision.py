@@ -11,10 +11,15 @@ from mvsdet.models.precision import compare_gradients
 from tests.conftest import ROOT
 from tests.models.test_mvsdet import _batch, _loss_and_grads
 
+# A coarser voxel grid (20 x 20 x 8 of twice the size: the same room) for the tests of what runs
+# in which dtype: on a CPU without native bf16 kernels the emulated 3D convolutions of the full
+# grid take most of a minute, and which dtype each stage runs in does not depend on the grid
+COARSE = {'model.n_voxels': [20, 20, 8], 'model.voxel_size': [0.32, 0.32, 0.4]}
+
 # bf16 against float32 on trained weights (test_bf16_losses_and_gradients_agree_on_the_release)
 LOSS_RTOL = 0.06
-BACKBONE_COS = 0.85
-GRAD_COS = 0.93
+BACKBONE_COS = 0.8
+GRAD_COS = 0.8
 
 
 def test_projection_is_float32_under_autocast():
@@ -34,7 +39,7 @@ def test_projection_is_float32_under_autocast():
 
 def test_tiny_model_trains_under_autocast(tiny_split, tiny_model):
     root, _ = tiny_split
-    model = tiny_model()
+    model = tiny_model(options=COARSE)
     batch = _batch(root, model, test_mode=False)
     x, s = batch['inputs'], batch['data_samples']
 
@@ -83,7 +88,7 @@ def test_autocast_runs_the_conv_stacks_in_bf16_and_the_rest_in_float32(tiny_spli
     layers, the depth, the lifting's inputs and outputs, the head's outputs and every loss are
     float32."""
     root, _ = tiny_split
-    model = tiny_model(options={'model.autocast': 'bfloat16'})
+    model = tiny_model(options={**COARSE, 'model.autocast': 'bfloat16'})
     assert model.depth_neck.autocast == model.bbox_head.autocast == torch.bfloat16
     batch = _batch(root, model, test_mode=False)
     seen = {}
@@ -102,8 +107,9 @@ def test_autocast_runs_the_conv_stacks_in_bf16_and_the_rest_in_float32(tiny_spli
                     ('neck_3d_conv', conv3d), ('neck_3d_bn', bn3d),
                     ('backprojector', model.backprojector), ('head_cls', model.bbox_head.conv_cls)]:
         m.register_forward_hook(hook(name))
-    depth = {}
+    depth, head = {}, []
     model.depth_neck.register_forward_hook(lambda m, a, out: depth.update(out))
+    model.bbox_head.register_forward_hook(lambda m, a, out: head.append(out))
     losses = model(**batch, mode='loss')
     # each convolution casts its (float32, normalised) input down and gives bf16
     for conv in ('backbone_conv', 'regulariser_conv', 'neck_3d_conv', 'head_cls'):
@@ -114,8 +120,7 @@ def test_autocast_runs_the_conv_stacks_in_bf16_and_the_rest_in_float32(tiny_spli
     assert seen['backprojector'] == (torch.float32, torch.float32)
     assert all(v.dtype == torch.float32 for v in depth.values())
     assert all(v.dtype == torch.float32 for v in losses.values())
-    outs = model.bbox_head(model.extract_feat(batch['inputs'], batch['data_samples'])[0])
-    assert all(t.dtype == torch.float32 for lvl in outs for t in lvl)
+    assert len(head) == 1 and all(t.dtype == torch.float32 for lvl in head[0] for t in lvl)
 
 
 def test_bf16_losses_and_gradients_agree_on_the_release(tiny_split, tiny_model):
@@ -123,12 +128,14 @@ def test_bf16_losses_and_gradients_agree_on_the_release(tiny_split, tiny_model):
     random net), one training batch, float32 against ``autocast='bfloat16'``: every loss within
     LOSS_RTOL, and the gradient of each parameter group at a cosine of at least GRAD_COS with
     float32's (BACKBONE_COS for the backbone, whose gradient passes back through every bf16
-    layer). Measured on this batch: the classification loss +3.6 % (the focal loss of a few
-    positives), the others within 1.5 %; backbone 0.915, the other groups 0.966-0.999. The
-    bounds leave room for another CPU's bf16 rounding (native kernels round as they go, the
-    emulation otherwise) and still fail a bf16 path whose gradients have lost their direction.
-    On val scenes the three releases stay within 1 % (tools/analysis_tools/bf16_parity.py,
-    docs/results.md)."""
+    layer). Measured with oneDNN's emulated bf16 (an AVX2 CPU) on draws of this batch: every
+    loss within 3.6 % (the classification loss moves most: a focal loss of few positives); at
+    2 threads the backbone 0.915-0.942 and the other groups 0.966 or more; at 1 thread (the
+    suite under pytest-xdist) the backbone 0.875 and the other groups 0.866-0.999, so the
+    kernels' rounding moves with the threads. The bounds leave room for that and for another
+    CPU's native bf16 rounding, and still fail a bf16 path whose gradients have lost their
+    direction. On val scenes the three releases stay within 1 %
+    (tools/analysis_tools/bf16_parity.py, docs/results.md)."""
     import os.path as osp
     from mmengine.runner import load_checkpoint
     root, _ = tiny_split

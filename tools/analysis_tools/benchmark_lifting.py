@@ -240,17 +240,21 @@ MODELS_E = (('mvsdet', 'configs/mvsdet/mvsdet_r50_scannet.py'),
 def whole_model(a, device):
     """(e) each model in a fresh subprocess: a process that already ran (a)-(d) or another model
     keeps allocator state (fragmented arenas, kernel caches) that moves a later peak by tenths of
-    a GB, enough to reorder models whose peaks are close."""
+    a GB, enough to reorder models whose peaks are close. ``--quick`` (a smoke test of the path,
+    whose figures are no result) runs them in this process instead, sparing three starts of the
+    stack."""
     import subprocess
     out = {}
     for name, _ in MODELS_E:
-        cmd = [sys.executable, osp.abspath(__file__), '--device', str(device), '--model-one',
-               name, '--test-views', str(a.test_views), '--feat', *map(str, a.feat)] + (
-                   ['--quick'] if a.quick else [])
-        p = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
-        if p.returncode != 0:
-            raise RuntimeError(f'(e) {name} failed: {p.stderr[-2000:]}')
-        out[name] = json.loads(p.stdout.strip().splitlines()[-1])
+        if a.quick:
+            out[name] = _whole_model_one(a, device, name)
+        else:
+            cmd = [sys.executable, osp.abspath(__file__), '--device', str(device), '--model-one',
+                   name, '--test-views', str(a.test_views), '--feat', *map(str, a.feat)]
+            p = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
+            if p.returncode != 0:
+                raise RuntimeError(f'(e) {name} failed: {p.stderr[-2000:]}')
+            out[name] = json.loads(p.stdout.strip().splitlines()[-1])
         r = out[name]
         print(f'  (e) {name:<12s} {a.test_views} views {4 * a.feat[0]}x{4 * a.feat[1]}: '
               f'{r["seconds_per_scene"]:7.2f} s/scene, peak {r["peak_gb"]:.2f} GB '

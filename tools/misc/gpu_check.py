@@ -85,7 +85,8 @@ def lifting(device, quick, out_dir):
 
 
 def _model_and_batch(device, quick, backend, model_autocast=None):
-    """The paper-scale MVSDet (quick: the tiny config) and a synthetic posed batch of one scene."""
+    """The paper-scale MVSDet (quick: the tiny config on a coarse 20 x 20 x 8 grid of the same
+    room, 4 views) and a synthetic posed batch of one scene."""
     from mmdet3d.registry import MODELS
     from mmdet3d.structures import Det3DDataSample, DepthInstance3DBoxes
     from mmengine.config import Config
@@ -96,7 +97,10 @@ def _model_and_batch(device, quick, backend, model_autocast=None):
     if quick:
         cfg = Config.fromfile(osp.join(ROOT, 'configs/mvsdet/mvsdet_tiny_synthrooms.py'))
         cfg.model.backbone.pretrained = False
-        N, (H, W), (Ht, Wt) = 6, (120, 160), (60, 80)
+        # a CPU without native bf16 emulates it tens of times slower than float32: the amp
+        # step's 3D convolutions would take minutes on the full grid
+        cfg.model.n_voxels, cfg.model.voxel_size = [20, 20, 8], [0.32, 0.32, 0.4]
+        N, (H, W), (Ht, Wt) = 4, (120, 160), (60, 80)
     else:
         cfg = Config.fromfile(osp.join(ROOT, 'configs/mvsdet/mvsdet_r50_scannet.py'))
         cfg.model.backbone.init_cfg = None  # no weights offline; the cost does not depend on them

@@ -30,8 +30,8 @@ def test_gpu_check_runs_on_cpu(tmp_path):
     amp = steps['amp']
     assert amp['status'] == 'ok' and amp['bfloat16']['loss_rel']['loss_render'] < 0.1
     # the model's own conv-stack autocast runs too: its losses stay near float32's; on these
-    # random weights only the head's gradient keeps its direction well (measured 0.978; the
-    # backbone's 0.28, against 0.12 with the whole forward under autocast)
+    # random weights only the head's gradient keeps its direction well (measured 0.994; the
+    # backbone's 0.34, against 0.10 with the whole forward under autocast)
     own = amp['model_autocast_bfloat16']
     assert max(own['loss_rel'].values()) < 0.1
     assert own['grads']['bbox_head']['cosine'] > 0.9
