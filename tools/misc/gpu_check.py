@@ -10,7 +10,8 @@ Steps (each ``ok``, ``skipped`` with a reason, or ``failed`` with the error):
   train_step   one paper-scale MVSDet training iteration (ResNet-50 + FPN, 40 views of 240 x 320,
                Gaussian branch rendering 2 targets of 120 x 160) per rasterizer backend (torch,
                gsplat), with time and peak memory, and the two backends' losses and gradients
-               compared;
+               compared; the same iteration with ``channels_last_3d=True`` against the default
+               layout;
   rasterizer   the same Gaussians through both backends: image and gradient differences;
   amp          the training iteration under autocast (bf16; fp16 on CUDA) against float32: the
                whole forward under autocast (what an AMP optimizer wrapper does), and the
@@ -84,7 +85,7 @@ def lifting(device, quick, out_dir):
                 log_tail=p.stdout[-1500:])
 
 
-def _model_and_batch(device, quick, backend, model_autocast=None):
+def _model_and_batch(device, quick, backend, model_autocast=None, channels_last_3d=False):
     """The paper-scale MVSDet (quick: the tiny config on a coarse 20 x 20 x 8 grid of the same
     room, 4 views) and a synthetic posed batch of one scene."""
     from mmdet3d.registry import MODELS
@@ -107,6 +108,7 @@ def _model_and_batch(device, quick, backend, model_autocast=None):
         N, (H, W), (Ht, Wt) = 40, (240, 320), (120, 160)
     cfg.model.render_head.backend = backend
     cfg.model.autocast = model_autocast
+    cfg.model.channels_last_3d = channels_last_3d
     torch.manual_seed(0)
     model = MODELS.build(cfg.model)
     model.init_weights()
@@ -129,9 +131,11 @@ def _model_and_batch(device, quick, backend, model_autocast=None):
     return model, inputs, [sample]
 
 
-def _train_iteration(device, quick, backend, amp=None, model_autocast=None):
+def _train_iteration(device, quick, backend, amp=None, model_autocast=None,
+                     channels_last_3d=False):
     from mvsdet.engine.profiling import PeakMemory
-    model, inputs, samples = _model_and_batch(device, quick, backend, model_autocast)
+    model, inputs, samples = _model_and_batch(device, quick, backend, model_autocast,
+                                              channels_last_3d)
     with PeakMemory(device) as mem:
         t = time.perf_counter()
         with torch.autocast(device.type, dtype=amp or torch.bfloat16, enabled=amp is not None):
@@ -152,6 +156,12 @@ def train_step(device, quick):
     out = {}
     ref, ref_g = _train_iteration(device, quick, 'torch')
     out['torch'] = ref
+    # the voxel volume channels-last into the 3D neck and head: its time against the default
+    # layout's, and the same losses and gradients up to float rounding
+    cl, cl_g = _train_iteration(device, quick, 'torch', channels_last_3d=True)
+    out['channels_last_3d'] = dict(cl, loss_rel={
+        k: abs(cl['losses'][k] - v) / max(abs(v), 1e-12) for k, v in ref['losses'].items()},
+        grads=compare_gradients(cl_g, ref_g))
     if device.type != 'cuda':
         out['gsplat'] = dict(status='skipped', reason='gsplat needs CUDA')
         return out

@@ -26,6 +26,10 @@ def test_gpu_check_runs_on_cpu(tmp_path):
     tr = steps['train_step']
     assert tr['torch']['seconds'] > 0 and tr['torch']['losses']['loss_render'] > 0
     assert tr['gsplat'] == dict(status='skipped', reason='gsplat needs CUDA')
+    # the channels-last 3D layout is the same training step, up to float32 rounding
+    cl = tr['channels_last_3d']
+    assert cl['seconds'] > 0 and max(cl['loss_rel'].values()) < 1e-4
+    assert min(g['cosine'] for g in cl['grads'].values()) > 0.999
     assert steps['rasterizer']['status'] == 'skipped'
     amp = steps['amp']
     assert amp['status'] == 'ok' and amp['bfloat16']['loss_rel']['loss_render'] < 0.1
