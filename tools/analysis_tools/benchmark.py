@@ -21,6 +21,11 @@ interrupted one from its last checkpoint, ending with the weights of an uninterr
 ``--seeds`` trains each run once per seed and reports means, ``<metric>_std`` and the per-seed
 figures.
 
+``--cfg-options KEY=VALUE ...`` adds settings to every run of the suite, after the run's own
+options (e.g. ``model.channels_last_3d=True`` to train the suite with a lever on); each row
+records them among its options. Write such a suite to its own ``--out-dir``: ``--resume``
+refuses a row trained with other options.
+
 ``--score-test ANN_FILE`` trains nothing: it scores the final checkpoint of every finished run of
 the suite's JSON (``--only`` some) with ``tools/test.py`` on another split of ``--data-root`` and
 records the figures under each run's (and seed's) ``test``, beside the val figures. A test split
@@ -35,6 +40,8 @@ import subprocess
 import sys
 import tempfile
 import time
+
+from mmengine.config import DictAction
 
 from mvsdet.engine.provenance import git_revision
 
@@ -423,6 +430,8 @@ def main(argv=None):
                    help='train nothing: score the final checkpoints of the finished runs in the '
                    "suite's JSON (--only some) with tools/test.py on this annotation file of "
                    '--data-root (a test split) and record them under each run\'s "test"')
+    p.add_argument('--cfg-options', nargs='+', action=DictAction, metavar='KEY=VALUE',
+                   help="added to every run's options, after its own (recorded in each row)")
     p.add_argument('--run-one', help=argparse.SUPPRESS)
     a = p.parse_args(argv)
     if a.run_one:  # child process: one run, JSON on the last line of stdout
@@ -445,12 +454,14 @@ def main(argv=None):
         a.data_root = osp.join(tmp, 'data')
         a.work_dir = osp.join(tmp, 'work')
     _ensure_data(a.data_root, a.quick)
-    by_name = {r[0]: r for r in SUITES[a.suite]}
+    suite = [(name, config, {**options, **(a.cfg_options or {})})
+             for name, config, options in SUITES[a.suite]]
+    by_name = {r[0]: r for r in suite}
     unknown = [n for n in a.only or () if n not in by_name]
     if unknown:
         raise SystemExit(f'[benchmark] not in the {a.suite} suite: {unknown}')
-    runs = [by_name[n] for n in a.only] if a.only else SUITES[a.suite]  # --only: in its order
-    keys = {name: _run_key(config, options) for name, config, options in SUITES[a.suite]}
+    runs = [by_name[n] for n in a.only] if a.only else suite  # --only: in its order
+    keys = {name: _run_key(config, options) for name, config, options in suite}
     results, kept = {}, {}
     done = {}  # identical (config, options) across the paper's tables are trained once
     t0 = time.time()
@@ -459,6 +470,13 @@ def main(argv=None):
         prev = _read_suite(stem, iters, '--resume')
         kept = {k: prev[k] for k in KEPT_KEYS if k in prev}
         for name, r in prev['methods'].items():
+            # JSON round trip: the options as the file holds them (tuples become lists)
+            if ('same_run_as' not in r and name in by_name
+                    and r.get('options') != json.loads(json.dumps(by_name[name][2]))):
+                raise SystemExit(
+                    f'[benchmark] --resume: {stem}.json: run {name!r} was trained with the '
+                    f'options {r.get("options")}, this call gives {by_name[name][2]}; write it '
+                    'to another --out-dir')
             if 'same_run_as' not in r:
                 if 'seed' not in r and 'seeds' not in r:  # files written before --seeds
                     r = dict(r, seed=prev.get('seeds', [a.seed])[0])

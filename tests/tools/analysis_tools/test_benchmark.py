@@ -225,7 +225,9 @@ def test_seeds_are_averaged_and_resumed_per_seed(tmp_path, monkeypatch):
     def fake_run(cmd, **kw):
         seed = int(cmd[cmd.index('--seed') + 1])
         calls.append((seed, cmd[cmd.index('--work-dir') + 1], '--resume' in cmd))
-        r = dict(name='imvoxelnet', iters=1, params=10, train_s_per_iter=1.0 + seed,
+        options = json.loads(cmd[cmd.index('--run-one') + 1])[2]
+        r = dict(name='imvoxelnet', options=options, iters=1, params=10,
+                 train_s_per_iter=1.0 + seed,
                  peak_train_gib=2.0, git_rev=f'rev{seed}',
                  **{'mAP_0.25': 0.1 * seed, 'mAP_0.50': None})
         return types.SimpleNamespace(returncode=0, stdout='BENCHMARK_RESULT ' + json.dumps(r),
@@ -371,3 +373,39 @@ def test_score_test_options_rebuild_the_runs_config():
     for bad in ({}, [dict(a=1)]):
         with pytest.raises(SystemExit, match='model.x='):
             benchmark._cfg_options({'model.x': bad})
+
+
+def test_cfg_options_reach_every_run_and_its_row(tmp_path, monkeypatch):
+    """--cfg-options: each child run gets the row's own options and then these, its row records
+    them, and --resume refuses a file whose rows were trained with other options. The children
+    are replaced by a figure (the training is what the other tests run)."""
+    import types
+    benchmark = load_tool('analysis_tools/benchmark.py')
+    sent = []
+
+    def fake_run(cmd, **kw):
+        name, config, options = json.loads(cmd[cmd.index('--run-one') + 1])
+        sent.append((name, options))
+        r = dict(name=name, config=config, options=options, iters=1, params=10,
+                 train_s_per_iter=1.0, git_rev='rev', **{'mAP_0.25': 0.1, 'mAP_0.50': 0.0})
+        return types.SimpleNamespace(returncode=0, stdout='BENCHMARK_RESULT ' + json.dumps(r),
+                                     stderr='')
+    monkeypatch.setattr(benchmark.subprocess, 'run', fake_run)
+    monkeypatch.setattr(benchmark, '_ensure_data', lambda *a: None)
+    monkeypatch.setattr(benchmark, 'git_revision', lambda: 'test')
+    own = {n: o for n, _, o in benchmark.SUITES['main']}
+    assert own['mvsdet_no_warp'] == {'model.warp_loss': None}
+    args = ['--suite', 'main', '--iters', '1', '--out-dir', str(tmp_path), '--work-dir',
+            str(tmp_path / 'w'), '--only', 'mvsdet_no_warp', 'imvoxelnet']
+    benchmark.main(args + ['--cfg-options', 'model.channels_last_3d=True'])
+    want = {n: {**own[n], 'model.channels_last_3d': True} for n in ('mvsdet_no_warp',
+                                                                     'imvoxelnet')}
+    assert sent == list(want.items())
+    out = json.loads((tmp_path / 'synthrooms_main.json').read_text())
+    assert {n: out['methods'][n]['options'] for n in want} == want
+    assert '--cfg-options model.channels_last_3d=True' in out['command']
+    with pytest.raises(SystemExit, match="run 'mvsdet_no_warp' was trained with the options"):
+        benchmark.main(args + ['--resume'])
+    sent.clear()
+    benchmark.main(args + ['--resume', '--cfg-options', 'model.channels_last_3d=True'])
+    assert sent == []  # the same options: both rows kept
