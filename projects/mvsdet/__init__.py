@@ -7,7 +7,8 @@ __version__ = '0.1.0'
 # What `make setup` checks is registered (tools/misc/check_install.py).
 EXPECTED_DATASETS = ['MultiViewDet3DDataset']
 EXPECTED_TRANSFORMS = ['MultiViewSampleViews', 'LoadMultiViewImages', 'MultiViewResizePad',
-                       'VolumeOrigin', 'PackMultiViewInputs']
+                       'VolumeOrigin', 'PackMultiViewInputs', 'MultiViewPhotometricJitter',
+                       'MultiViewGlobalRotation', 'MultiViewHorizontalFlip']
 EXPECTED_MODELS = ['MultiViewDataPreprocessor', 'MVSDet', 'MVSNeck', 'PSSWBackprojector',
                    'NaiveBackprojector', 'NeRFDetBackprojector', 'IndoorAnchorFreeHead',
                    'TorchRotatedIoU3DLoss', 'PhotometricWarpLoss', 'MobileNetV2ImageNet',
