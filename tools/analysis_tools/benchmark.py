@@ -28,7 +28,8 @@ refuses a row trained with other options.
 
 ``--score-test ANN_FILE`` trains nothing: it scores the final checkpoint of every finished run of
 the suite's JSON (``--only`` some) with ``tools/test.py`` on another split of ``--data-root`` and
-records the figures under each run's (and seed's) ``test``, beside the val figures. A test split
+records the figures under each run's (and seed's) ``test``, beside the val figures
+(``--score-as ood_test``: under ``ood_test``, for an out-of-distribution test split). A test split
 is scored once, after every choice was made on val (docs/results.md).
 """
 import argparse
@@ -104,6 +105,8 @@ SUITES = {
     ],
 }
 
+# the keys a run's figures on a test split go under (--score-as)
+SCORED_SPLITS = ('test', 'ood_test')
 # what a run reports of the test metrics; with the costs, what several seeds average
 ACCURACY_METRICS = ('mAP_0.25', 'mAP_0.50', 'depth_rmse', 'depth_absrel',
                     'depth_rmse_best_constant', 'depth_rmse_scene_constant')
@@ -260,15 +263,18 @@ def _final_checkpoint(work_root, name, seed, iters):
                      f'trained with this --work-dir, its meta seed {seed}')
 
 
-def _mean_test(per_seed):
-    """The per-seed ``test`` figures -> their means with ``<metric>_std`` (as ``_over_seeds``)."""
-    tests = [x['test'] for x in per_seed]
+def _mean_test(per_seed, key='test'):
+    """The per-seed ``key`` figures (a test split's) -> their means with ``<metric>_std`` (as
+    ``_over_seeds``)."""
+    tests = [x[key] for x in per_seed]
     return dict(ann_file=tests[0]['ann_file'], **_means(tests, ACCURACY_METRICS))
 
 
 def _score_test_suite(a, stem, iters):
     """``--score-test``: the final checkpoints of the suite JSON's finished runs on another split;
-    the JSON keeps its training command and revision, each scored run (and seed) gains ``test``."""
+    the JSON keeps its training command and revision, each scored run (and seed) gains
+    ``--score-as`` (``test``, or ``ood_test`` for the out-of-distribution test split)."""
+    key = a.score_as
     if not osp.exists(stem + '.json'):
         raise SystemExit(f'[benchmark] --score-test: {stem}.json not found: train the suite '
                          'first (the same --out-dir and --iters)')
@@ -290,18 +296,18 @@ def _score_test_suite(a, stem, iters):
                 raise SystemExit(f'[benchmark] --score-test --seeds: {name} has no finished '
                                  f'seed {absent} in {stem}.json')
             unscored = sorted(x['seed'] for x in per_seed
-                              if x['seed'] not in a.seeds and 'test' not in x)
+                              if x['seed'] not in a.seeds and key not in x)
             if unscored:
                 raise SystemExit(f'[benchmark] --score-test --seeds: {name} seed {unscored} '
-                                 'has no test figures yet: add it to --seeds')
+                                 f'has no {key} figures yet: add it to --seeds')
         for x in to_score:
             ckpt = _final_checkpoint(a.work_dir, name, x['seed'], iters)
             print(f'[benchmark] --score-test {a.score_test}: {name} (seed {x["seed"]}) {ckpt}',
                   flush=True)
-            x['test'] = score_test(x['config'], x['options'], a.data_root, ckpt, a.score_test,
-                                   osp.join(a.work_dir, 'score_test', name, f'seed{x["seed"]}'))
+            x[key] = score_test(x['config'], x['options'], a.data_root, ckpt, a.score_test,
+                                osp.join(a.work_dir, 'score_test', name, f'seed{x["seed"]}'))
         if 'seeds' in r:
-            r['test'] = _mean_test(per_seed)
+            r[key] = _mean_test(per_seed, key)
     for name, r in list(results.items()):  # aliases follow the run they are
         if 'same_run_as' in r and r['same_run_as'] in results:
             results[name] = dict(results[r['same_run_as']], name=name,
@@ -314,13 +320,14 @@ def _score_test_suite(a, stem, iters):
 
 
 def _test_table(results):
-    """Markdown: the ``--score-test`` figures beside the val ones."""
+    """Markdown: the ``--score-test`` figures (each scored split) beside the val ones."""
     lines = ['| run | split | mAP@0.25 | mAP@0.5 | depth RMSE (m) | per-scene constant (m) | '
              'split constant (m) |', '| --- | --- | --- | --- | --- | --- | --- |']
     for name, r in results.items():
-        if 'test' not in r:
+        scored = [(f'{k}: {r[k]["ann_file"]}', r[k]) for k in SCORED_SPLITS if k in r]
+        if not scored:
             continue
-        for split, x in (('test: ' + r['test']['ann_file'], r['test']), ('val', r)):
+        for split, x in scored + [('val', r)]:
             cells = []
             for key, fmt in (('mAP_0.25', '{:.4f}'), ('mAP_0.50', '{:.4f}'),
                              ('depth_rmse', '{:.3f}'), ('depth_rmse_scene_constant', '{:.3f}'),
@@ -429,9 +436,13 @@ def main(argv=None):
     p.add_argument('--score-test', metavar='ANN_FILE',
                    help='train nothing: score the final checkpoints of the finished runs in the '
                    "suite's JSON (--only some) with tools/test.py on this annotation file of "
-                   '--data-root (a test split) and record them under each run\'s "test"')
+                   '--data-root (a test split) and record them under each run\'s "test" (or '
+                   '--score-as)')
     p.add_argument('--cfg-options', nargs='+', action=DictAction, metavar='KEY=VALUE',
                    help="added to every run's options, after its own (recorded in each row)")
+    p.add_argument('--score-as', choices=SCORED_SPLITS, default='test',
+                   help='with --score-test: the key the figures go under (ood_test: the '
+                   'out-of-distribution test split)')
     p.add_argument('--run-one', help=argparse.SUPPRESS)
     a = p.parse_args(argv)
     if a.run_one:  # child process: one run, JSON on the last line of stdout
@@ -553,7 +564,7 @@ def _over_seeds(per_seed):
     could not compute (null: nothing predicted) is null in the mean too."""
     per_seed = sorted(per_seed, key=lambda r: r['seed'])
     out = {k: v for k, v in per_seed[0].items()
-           if k not in SEED_METRICS + ('curve', 'seed', 'test', 'git_rev', 'command')}
+           if k not in SEED_METRICS + ('curve', 'seed', 'git_rev', 'command') + SCORED_SPLITS}
     out.update(_means(per_seed, SEED_METRICS))
     out['seeds'] = per_seed
     return out
@@ -587,8 +598,8 @@ def _write_md(stem, suite, out, iters):
     head = (f'# SynthRooms {suite} suite{partial}'
             + f'\n\n`{out["command"]}` at {out["git_rev"]}, {iters} iterations per run\n\n')
     tail = ''
-    if any('test' in r for r in results.values()):
-        tail = ('\n\n## Final checkpoints on the test split (`--score-test`), val beside\n\n'
+    if any(k in r for r in results.values() for k in SCORED_SPLITS):
+        tail = ('\n\n## Final checkpoints on the test splits (`--score-test`), val beside\n\n'
                 + _test_table(results))
     atomic_write_bytes(stem + '.md', (head + _table(results, suite) + tail + '\n').encode())
 

@@ -409,3 +409,36 @@ def test_cfg_options_reach_every_run_and_its_row(tmp_path, monkeypatch):
     sent.clear()
     benchmark.main(args + ['--resume', '--cfg-options', 'model.channels_last_3d=True'])
     assert sent == []  # the same options: both rows kept
+
+
+def test_score_as_ood_test_keeps_the_test_figures(tmp_path, monkeypatch):
+    """--score-as ood_test: the figures of a second test split go under ``ood_test`` (per seed,
+    and their mean), beside the ``test`` ones, which stay as they were; the markdown lists both
+    splits and val."""
+    benchmark = load_tool('analysis_tools/benchmark.py')
+
+    def fake_score(config, options, data_root, ckpt, ann_file, work_dir):
+        return {'ann_file': ann_file, 'mAP_0.25': 0.2 + 0.1 * int(ckpt[-1]),
+                'mAP_0.50': 0.1, 'depth_rmse': 0.9}
+    monkeypatch.setattr(benchmark, 'score_test', fake_score)
+    monkeypatch.setattr(benchmark, '_final_checkpoint',
+                        lambda work, name, seed, iters: f'{name}/iter_{iters}/seed{seed}')
+    test = {'ann_file': 't.pkl', 'mAP_0.25': 0.5, 'mAP_0.50': 0.3, 'depth_rmse': 0.6}
+    seeds = [dict(seed=s, config='c.py', options=None, test=dict(test), **{'mAP_0.25': 0.55})
+             for s in (0, 1)]
+    suite = dict(suite='main', iters=2, command='train it', git_rev='r', seeds=[0, 1],
+                 partial=True, methods={'mvsdet': dict(config='c.py', seeds=seeds,
+                                                       test=dict(test), **{'mAP_0.25': 0.55})})
+    (tmp_path / 'synthrooms_main.json').write_text(json.dumps(suite))
+    (tmp_path / 'ood.pkl').write_bytes(b'')
+    assert benchmark.main(['--suite', 'main', '--iters', '2', '--data-root', str(tmp_path),
+                           '--out-dir', str(tmp_path), '--score-test', 'ood.pkl',
+                           '--score-as', 'ood_test']) == 0
+    r = json.loads((tmp_path / 'synthrooms_main.json').read_text())['methods']['mvsdet']
+    assert [x['ood_test']['mAP_0.25'] for x in r['seeds']] == pytest.approx([0.2, 0.3])
+    assert r['ood_test']['mAP_0.25'] == pytest.approx(0.25) and r['ood_test']['ann_file'] == \
+        'ood.pkl'
+    assert r['test'] == test and all(x['test'] == test for x in r['seeds'])
+    md = (tmp_path / 'synthrooms_main.md').read_text()
+    assert '| mvsdet | test: t.pkl |' in md and '| mvsdet | ood_test: ood.pkl |' in md
+    assert '| mvsdet | val |' in md
