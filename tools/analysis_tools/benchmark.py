@@ -3,6 +3,9 @@
     python tools/analysis_tools/benchmark.py --suite main [--only NAME ...] [--seeds 0 1 2]
                                              [--iters 3000] [--val-every 300] [--resume]
     python tools/analysis_tools/benchmark.py --suite ablations [--only NAME ...] ...
+    python tools/analysis_tools/benchmark.py --suite augmentation --iters 600 --seeds 0 1 \
+        --cfg-options val_dataloader.dataset.ann_file=synthrooms_infos_dev.pkl \
+        test_dataloader.dataset.ann_file=synthrooms_infos_dev.pkl   # on the dev split
     python tools/analysis_tools/benchmark.py --suite main --score-test synthrooms_infos_test.pkl
     python tools/analysis_tools/benchmark.py --suite main --quick      # a smoke test, not a result
 
@@ -51,6 +54,11 @@ MV = 'configs/mvsdet/mvsdet_tiny_synthrooms.py'
 MV_PAPER = 'configs/mvsdet/mvsdet_tiny_synthrooms_paper.py'
 NERFDET = 'configs/nerfdet/nerfdet_tiny_synthrooms.py'
 IMVOXELNET = 'configs/imvoxelnet/imvoxelnet_tiny_synthrooms.py'
+MV_AUG = 'configs/mvsdet/mvsdet_tiny_synthrooms_aug.py'
+# the switch of each augmentation of MV_AUG (its train pipeline's transform at that index)
+AUG_PROB = {'photometric': 'train_dataloader.dataset.pipeline.2.prob',
+            'flip': 'train_dataloader.dataset.pipeline.3.prob',
+            'rotation': 'train_dataloader.dataset.pipeline.4.prob'}
 
 # MVSDet-tiny with the paper's losses: the shipped config without its photometric warp loss (a
 # deviation, docs/method.md). The ablation rows are the paper's tables, measured with them.
@@ -72,6 +80,14 @@ SUITES = {
                                                       loss_weight=3.0)}),
         ('mvsdet_no_render', MV, {'model.render_head': None}),
         ('mvsdet_no_warp_no_render', MV, {**NO_WARP, 'model.render_head': None}),
+    ],
+    # the training augmentations (docs/data.md), each alone and all together, against none
+    'augmentation': [
+        ('mvsdet', MV, {}),
+        ('mvsdet_aug', MV_AUG, {}),
+        *[(f'mvsdet_aug_{kind}_only', MV_AUG, {key: 0.0 for other, key in AUG_PROB.items()
+                                                if other != kind})
+          for kind in AUG_PROB],
     ],
     # the paper's Gaussian table (Tab. 3) on its own
     'gaussian': [(f'M{m}_gs{int(gs)}', MV, {**NO_WARP, 'model.depth_neck.num_planes': m,

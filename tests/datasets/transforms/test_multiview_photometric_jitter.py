@@ -65,9 +65,12 @@ def test_draws_per_view_or_per_scene_and_targets():
     assert not np.array_equal(with_t['target_img'][0], img)
     off = MultiViewPhotometricJitter(**OFF)(res())
     assert all(np.array_equal(x, img) for x in off['img'])
+    never = MultiViewPhotometricJitter(prob=0.0)(res())
+    assert all(np.array_equal(x, img) for x in never['img'])
 
 
 @pytest.mark.parametrize('kw, match', [(dict(brightness=1.5), 'brightness must be in'),
+                                       (dict(prob=2), 'prob must be in'),
                                        (dict(hue=-0.1), 'hue must be in'),
                                        (dict(blur_sigma=(1.0, 0.5)), 'blur_sigma must be')])
 def test_bad_arguments_are_named(kw, match):

@@ -113,6 +113,9 @@ def test_any_angle_moves_oriented_boxes_and_refuses_aligned_ones(tiny_split,
         TRANSFORMS.build(dict(type='MultiViewGlobalRotation', mode='any'))(_scene(tiny_split))
     with pytest.raises(ValueError, match="mode must be 'quarter' or 'any'"):
         TRANSFORMS.build(dict(type='MultiViewGlobalRotation', mode='half'))
+    kept = TRANSFORMS.build(dict(type='MultiViewGlobalRotation', mode='any', prob=0.0))(
+        copy.deepcopy(before))
+    assert kept['rotation_angle'] == 0 and np.array_equal(kept['cam2world'], before['cam2world'])
 
 
 @pytest.mark.parametrize('oriented', [False, True])

@@ -1,5 +1,6 @@
 """tools/analysis_tools/benchmark.py: every method of the main suite trains, tests and is
 recorded with the options that rebuild it; seeds, resumes and test scoring keep their books."""
+import copy
 import json
 import os.path as osp
 import subprocess
@@ -98,6 +99,26 @@ def test_rows_are_named_by_what_they_train():
     for suite in ('ablations', 'gaussian'):
         for name, config, options in benchmark.SUITES[suite]:
             assert options['model.warp_loss'] is None, name
+    # the augmentation rows: the shipped config without, and the augmented config with all or
+    # one of its three augmentations on (the others at prob 0); nothing else differs
+    aug = {n: (c, o) for n, c, o in benchmark.SUITES['augmentation']}
+    assert aug['mvsdet'] == (benchmark.MV, {}) and aug['mvsdet_aug'] == (benchmark.MV_AUG, {})
+    kinds = {'photometric': 'MultiViewPhotometricJitter', 'flip': 'MultiViewHorizontalFlip',
+             'rotation': 'MultiViewGlobalRotation'}
+    full = _merged(benchmark.MV_AUG, {})
+    pipe = full['train_dataloader']['dataset']['pipeline']
+    assert [t['type'] for t in pipe[2:5]] == list(kinds.values())
+    assert all(t['prob'] > 0 for t in pipe[2:5])
+    plain = copy.deepcopy(full)
+    plain['train_dataloader']['dataset']['pipeline'] = plain['train_pipeline'] = \
+        pipe[:2] + pipe[5:]
+    assert plain == tiny  # the augmented config is the shipped one plus the three transforms
+    for kind, transform in kinds.items():
+        name = f'mvsdet_aug_{kind}_only'
+        config, options = aug[name]
+        on = [t['type'] for t in _merged(config, options)['train_dataloader']['dataset'][
+            'pipeline'][2:5] if t['prob'] > 0]
+        assert config == benchmark.MV_AUG and on == [transform], name
 
 
 @pytest.mark.parametrize('stem', ['synthrooms_main', 'synthrooms_ablations'])

@@ -41,15 +41,21 @@ class MultiViewGlobalRotation(BaseTransform):
         mode: 'quarter' turns by 0, 90, 180 or 270 degrees (an axis-aligned box stays an
             axis-aligned box of the same size: the default, for aligned boxes); 'any' by an angle
             uniform in [-pi, pi) (boxes with yaw only: an aligned box cannot follow).
+        prob: the chance that a scene is turned at all (0: the transform is off).
     """
 
-    def __init__(self, mode: str = 'quarter'):
+    def __init__(self, mode: str = 'quarter', prob: float = 1.0):
         if mode not in ('quarter', 'any'):
             raise ValueError(f"MultiViewGlobalRotation: mode must be 'quarter' or 'any', got "
                              f'{mode!r}')
-        self.mode = mode
+        if not 0 <= prob <= 1:
+            raise ValueError(f'MultiViewGlobalRotation: prob must be in [0, 1], got {prob!r}')
+        self.mode, self.prob = mode, prob
 
     def transform(self, results: dict) -> dict:
+        if self.prob < 1 and not np.random.uniform() < self.prob:
+            results['rotation_angle'] = 0.0
+            return results
         if self.mode == 'quarter':
             k = np.random.randint(4)
             angle = k * np.pi / 2

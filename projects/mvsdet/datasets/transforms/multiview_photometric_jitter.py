@@ -14,7 +14,8 @@ class MultiViewPhotometricJitter(BaseTransform):
     ``1 +- contrast`` (contrast about the view's mean grey), saturation ``1 +- saturation`` (a
     blend with the grey image), a hue rotation of ``+- hue`` turns; with probability
     ``blur_prob`` a Gaussian blur of sigma in ``blur_sigma`` pixels; Gaussian noise of standard
-    deviation uniform in [0, ``noise_std``] grey levels. 0 turns a step off.
+    deviation uniform in [0, ``noise_std``] grey levels. 0 turns a step off; ``prob`` is the
+    chance that a scene is jittered at all (0: the transform is off).
 
     The photometric losses compare the jittered views: the warp loss compares sources with each
     other, and with ``targets=True`` the held-out targets are jittered too (their own draws), which
@@ -23,8 +24,9 @@ class MultiViewPhotometricJitter(BaseTransform):
 
     def __init__(self, brightness: float = 0.2, contrast: float = 0.2, saturation: float = 0.2,
                  hue: float = 0.02, blur_prob: float = 0.2, blur_sigma=(0.3, 1.0),
-                 noise_std: float = 3.0, per_view: bool = True, targets: bool = False):
-        for name, v, hi in (('brightness', brightness, 1), ('contrast', contrast, 1),
+                 noise_std: float = 3.0, per_view: bool = True, targets: bool = False,
+                 prob: float = 1.0):
+        for name, v, hi in (('prob', prob, 1), ('brightness', brightness, 1), ('contrast', contrast, 1),
                             ('saturation', saturation, 1), ('hue', hue, 0.5),
                             ('blur_prob', blur_prob, 1), ('noise_std', noise_std, 255)):
             if not 0 <= v <= hi:
@@ -36,7 +38,7 @@ class MultiViewPhotometricJitter(BaseTransform):
         self.brightness, self.contrast, self.saturation, self.hue = (brightness, contrast,
                                                                      saturation, hue)
         self.blur_prob, self.blur_sigma, self.noise_std = blur_prob, tuple(blur_sigma), noise_std
-        self.per_view, self.targets = per_view, targets
+        self.per_view, self.targets, self.prob = per_view, targets, prob
 
     def draw(self) -> dict:
         """One view's random factors (np.random, which mmengine seeds per worker)."""
@@ -69,6 +71,8 @@ class MultiViewPhotometricJitter(BaseTransform):
         return np.clip(np.rint(x), 0, 255).astype(np.uint8)
 
     def transform(self, results: dict) -> dict:
+        if self.prob < 1 and not np.random.uniform() < self.prob:
+            return results
         scene = self.draw()
         for key in ('img', 'target_img') if self.targets else ('img',):
             results[key] = [self.apply(im, self.draw() if self.per_view else scene)
