@@ -475,11 +475,21 @@ def main(argv=None):
             p.error(f'--score-test {a.score_test}: no such annotation file in --data-root '
                     f'{a.data_root} (generate the split with tools/create_data.py)')
         return _score_test_suite(a, osp.join(a.out_dir, f'synthrooms_{a.suite}'), iters)
-    tmp = None
-    if a.quick:
-        tmp = tempfile.mkdtemp(prefix='mvsdet-bench-')
-        a.data_root = osp.join(tmp, 'data')
-        a.work_dir = osp.join(tmp, 'work')
+    if not a.quick:
+        return _train_suite(a, argv, iters)
+    # a quick suite's data and runs live in a temporary folder, removed when it ends
+    import shutil
+    tmp = tempfile.mkdtemp(prefix='mvsdet-bench-')
+    a.data_root = osp.join(tmp, 'data')
+    a.work_dir = osp.join(tmp, 'work')
+    try:
+        return _train_suite(a, argv, iters)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _train_suite(a, argv, iters):
+    """Train (or resume) the suite's runs and write its JSON and Markdown."""
     _ensure_data(a.data_root, a.quick)
     suite = [(name, config, {**options, **(a.cfg_options or {})})
              for name, config, options in SUITES[a.suite]]

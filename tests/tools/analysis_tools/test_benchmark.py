@@ -2,6 +2,7 @@
 recorded with the options that rebuild it; seeds, resumes and test scoring keep their books."""
 import copy
 import json
+import os
 import os.path as osp
 import subprocess
 import sys
@@ -15,11 +16,15 @@ def test_main_suite_quick(tmp_path):
     # the rows that differ from mvsdet by an option only (no_render, no_warp, ...) are the same
     # code path; the paper preset runs, to exercise its switches through the Runner
     names = ['mvsdet', 'mvsdet_paper', 'nerfdet', 'imvoxelnet']
+    tmp = tmp_path / 'tmp'  # the quick suite's temporary data and runs: removed at its end
+    tmp.mkdir()
     r = subprocess.run([sys.executable, osp.join(ROOT, 'tools/analysis_tools/benchmark.py'),
                         '--suite', 'main', '--quick', '--iters', '2', '--val-every', '2',
                         '--out-dir', str(tmp_path), '--only', *names],
-                       capture_output=True, text=True, cwd=ROOT)
+                       capture_output=True, text=True, cwd=ROOT,
+                       env=dict(os.environ, TMPDIR=str(tmp)))
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    assert not list(tmp.glob('mvsdet-bench-*'))
     out = json.loads((tmp_path / 'synthrooms_main_quick.json').read_text())
     assert set(out['methods']) == set(names)
     assert out['git_rev'] and 'tools/analysis_tools/benchmark.py' in out['command']
