@@ -507,14 +507,14 @@ def _train_suite(a, argv, iters):
         prev = _read_suite(stem, iters, '--resume')
         kept = {k: prev[k] for k in KEPT_KEYS if k in prev}
         for name, r in prev['methods'].items():
-            # JSON round trip: the options as the file holds them (tuples become lists)
-            if ('same_run_as' not in r and name in by_name
-                    and r.get('options') != json.loads(json.dumps(by_name[name][2]))):
-                raise SystemExit(
-                    f'[benchmark] --resume: {stem}.json: run {name!r} was trained with the '
-                    f'options {r.get("options")}, this call gives {by_name[name][2]}; write it '
-                    'to another --out-dir')
             if 'same_run_as' not in r:
+                # JSON round trip: the options as the file holds them (tuples become lists)
+                if name in by_name and r.get('options') != json.loads(
+                        json.dumps(by_name[name][2])):
+                    raise SystemExit(
+                        f'[benchmark] --resume: {stem}.json: run {name!r} was trained with the '
+                        f'options {r.get("options")}, this call gives {by_name[name][2]}; '
+                        'write it to another --out-dir')
                 if 'seed' not in r and 'seeds' not in r:  # files written before --seeds
                     r = dict(r, seed=prev.get('seeds', [a.seed])[0])
                 results[name] = r

@@ -85,9 +85,10 @@ def lifting(device, quick, out_dir):
                 log_tail=p.stdout[-1500:])
 
 
-def _model_and_batch(device, quick, backend, model_autocast=None, channels_last_3d=False):
+def _model_and_batch(device, quick, backend, **model_options):
     """The paper-scale MVSDet (quick: the tiny config on a coarse 20 x 20 x 8 grid of the same
-    room, 4 views) and a synthetic posed batch of one scene."""
+    room, 4 views), with ``model_options`` set on its config (e.g. ``autocast='bfloat16'``), and
+    a synthetic posed batch of one scene."""
     from mmdet3d.registry import MODELS
     from mmdet3d.structures import Det3DDataSample, DepthInstance3DBoxes
     from mmengine.config import Config
@@ -107,8 +108,7 @@ def _model_and_batch(device, quick, backend, model_autocast=None, channels_last_
         cfg.model.backbone.init_cfg = None  # no weights offline; the cost does not depend on them
         N, (H, W), (Ht, Wt) = 40, (240, 320), (120, 160)
     cfg.model.render_head.backend = backend
-    cfg.model.autocast = model_autocast
-    cfg.model.channels_last_3d = channels_last_3d
+    cfg.model.update(model_options)
     torch.manual_seed(0)
     model = MODELS.build(cfg.model)
     model.init_weights()
@@ -131,11 +131,9 @@ def _model_and_batch(device, quick, backend, model_autocast=None, channels_last_
     return model, inputs, [sample]
 
 
-def _train_iteration(device, quick, backend, amp=None, model_autocast=None,
-                     channels_last_3d=False):
+def _train_iteration(device, quick, backend, amp=None, **model_options):
     from mvsdet.engine.profiling import PeakMemory
-    model, inputs, samples = _model_and_batch(device, quick, backend, model_autocast,
-                                              channels_last_3d)
+    model, inputs, samples = _model_and_batch(device, quick, backend, **model_options)
     with PeakMemory(device) as mem:
         t = time.perf_counter()
         with torch.autocast(device.type, dtype=amp or torch.bfloat16, enabled=amp is not None):
@@ -151,6 +149,15 @@ def _train_iteration(device, quick, backend, amp=None, model_autocast=None,
                 losses={k: float(v.detach()) for k, v in losses.items()}), grads
 
 
+def _against(got, got_g, ref, ref_g):
+    """One iteration's figures beside the reference's: ``got`` with each loss's relative
+    difference (``loss_rel``) and the per-group gradient agreement (``grads``)."""
+    from mvsdet.models.precision import compare_gradients
+    return dict(got, loss_rel={k: abs(got['losses'][k] - v) / max(abs(v), 1e-12)
+                               for k, v in ref['losses'].items()},
+                grads=compare_gradients(got_g, ref_g))
+
+
 def train_step(device, quick):
     from mvsdet.models.precision import compare_gradients
     out = {}
@@ -158,10 +165,8 @@ def train_step(device, quick):
     out['torch'] = ref
     # the voxel volume channels-last into the 3D neck and head: its time against the default
     # layout's, and the same losses and gradients up to float rounding
-    cl, cl_g = _train_iteration(device, quick, 'torch', channels_last_3d=True)
-    out['channels_last_3d'] = dict(cl, loss_rel={
-        k: abs(cl['losses'][k] - v) / max(abs(v), 1e-12) for k, v in ref['losses'].items()},
-        grads=compare_gradients(cl_g, ref_g))
+    out['channels_last_3d'] = _against(
+        *_train_iteration(device, quick, 'torch', channels_last_3d=True), ref, ref_g)
     if device.type != 'cuda':
         out['gsplat'] = dict(status='skipped', reason='gsplat needs CUDA')
         return out
@@ -210,17 +215,13 @@ def rasterizer(device):
 def amp(device, quick):
     """Autocast against float32 on the same batch and weights: losses, and gradient agreement per
     module (cosine, relative L2) -- what mixed precision does to this model's training signal."""
-    from mvsdet.models.precision import compare_gradients
     ref, ref_g = _train_iteration(device, quick, 'torch')
     out = dict(fp32=ref)
     runs = [(dtype, dict(amp=getattr(torch, dtype))) for dtype in (
         ('bfloat16', 'float16') if device.type == 'cuda' else ('bfloat16',))]
-    runs.append(('model_autocast_bfloat16', dict(model_autocast='bfloat16')))
+    runs.append(('model_autocast_bfloat16', dict(autocast='bfloat16')))
     for name, kw in runs:
-        got, got_g = _train_iteration(device, quick, 'torch', **kw)
-        out[name] = dict(got, loss_rel={k: abs(got['losses'][k] - v) / max(abs(v), 1e-12)
-                                         for k, v in ref['losses'].items()},
-                          grads=compare_gradients(got_g, ref_g))
+        out[name] = _against(*_train_iteration(device, quick, 'torch', **kw), ref, ref_g)
     return out
 
 

@@ -34,6 +34,11 @@ def _world_map(A, pivot):
     return lambda x: (x - pivot) @ A.T + pivot
 
 
+def _pivot(results):
+    """The cameras' mean centre in x, y (z = 0): the fixed point the transforms document."""
+    return np.r_[results['cam2world'][:, :2, 3].astype(np.float64).mean(0), 0]
+
+
 def _corners(results):
     return results['ann_info']['gt_bboxes_3d'].corners.double().reshape(-1, 3)
 
@@ -57,13 +62,11 @@ def _check_moved_together(before, after, A, pivot, flipped):
                                           torch.as_tensor(before[pre + 'cam2world']).double())
         P1 = geometry.projection_matrices(torch.as_tensor(after[pre + 'cam2img']).double(),
                                           torch.as_tensor(after[pre + 'cam2world']).double())
+        # the mapped corners, one by one (the boxes' own corner order is not kept)
         uv0, z0 = geometry.project_points(_corners(before), P0)
-        uv1, z1 = geometry.project_points(_corners(after) if not flipped else
-                                          world(_corners(before)), P1)
+        uv1, z1 = geometry.project_points(world(_corners(before)), P1)
         if flipped:
             uv0 = torch.stack([W - 1 - uv0[..., 0], uv0[..., 1]], -1)
-        else:  # the corners' order is not kept by the rotation: project the mapped ones
-            uv1, z1 = geometry.project_points(world(_corners(before)), P1)
         torch.testing.assert_close(z1, z0, atol=1e-4, rtol=0)
         front = z0 > 0.1  # behind a camera uv comes from a clamped depth (no pixel)
         assert front.float().mean() > 0.2
@@ -94,7 +97,7 @@ def test_quarter_turns_move_everything_together(tiny_split, seed):
     assert np.isclose(angle, {0: 0, 1: 1, 3: 2, 5: 3}[seed] * np.pi / 2)
     c, s = np.rint(np.cos(angle)), np.rint(np.sin(angle))
     A = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
-    pivot = np.r_[before['cam2world'][:, :2, 3].astype(np.float64).mean(0), 0]
+    pivot = _pivot(before)
     _check_moved_together(before, after, A, pivot, flipped=False)
     assert not after['ann_info']['gt_bboxes_3d'].with_yaw
 
@@ -107,7 +110,7 @@ def test_any_angle_moves_oriented_boxes_and_refuses_aligned_ones(tiny_split,
         copy.deepcopy(before))
     a = after['rotation_angle']
     A = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1.0]])
-    pivot = np.r_[before['cam2world'][:, :2, 3].astype(np.float64).mean(0), 0]
+    pivot = _pivot(before)
     _check_moved_together(before, after, A, pivot, flipped=False)
     with pytest.raises(ValueError, match="mode='any'\\) needs boxes with yaw"):
         TRANSFORMS.build(dict(type='MultiViewGlobalRotation', mode='any'))(_scene(tiny_split))
@@ -124,7 +127,7 @@ def test_flip_mirrors_images_cameras_and_boxes(tiny_split, tiny_split_oriented, 
     after = TRANSFORMS.build(dict(type='MultiViewHorizontalFlip', prob=1.0))(
         copy.deepcopy(before))
     assert after['flip'] is True
-    pivot = np.r_[before['cam2world'][:, :2, 3].astype(np.float64).mean(0), 0]
+    pivot = _pivot(before)
     _check_moved_together(before, after, np.diag([1.0, -1.0, 1.0]), pivot, flipped=True)
     kept = TRANSFORMS.build(dict(type='MultiViewHorizontalFlip', prob=0.0))(copy.deepcopy(before))
     assert kept['flip'] is False and np.array_equal(kept['cam2world'], before['cam2world'])

@@ -10,15 +10,19 @@ def _about_cameras(results: dict) -> np.ndarray:
     return np.array([c[0], c[1], 0.0])
 
 
-def transform_scene(results: dict, A: np.ndarray, pivot: np.ndarray, box_fn) -> dict:
+def transform_scene(results: dict, A: np.ndarray, pivot: np.ndarray, box_fn,
+                    camera_side: np.ndarray = None) -> dict:
     """Move every camera of the scene (sources and targets) by the world map x -> A (x - pivot)
     + pivot (A (3, 3): a rotation, or a reflection that the caller pairs with flipped images),
-    and the GT boxes by ``box_fn`` ((n, 7) float64 (x, y, z bottom centre, dx, dy, dz, yaw; yaw 0
-    for aligned boxes), with_yaw -> (n, 7))."""
+    each camera's rotation R becoming A R ``camera_side`` (a mirror of the camera's own axes
+    turns a reflected A back into a rotation; None: the identity), and the GT boxes by
+    ``box_fn`` ((n, 7) float64 (x, y, z bottom centre, dx, dy, dz, yaw; yaw 0 for aligned
+    boxes), with_yaw -> (n, 7))."""
+    F = np.eye(3) if camera_side is None else camera_side
     for key in ('cam2world', 'target_cam2world'):
         if key in results and len(results[key]):
             T = results[key].astype(np.float64).copy()
-            T[:, :3, :3] = A @ T[:, :3, :3]
+            T[:, :3, :3] = A @ T[:, :3, :3] @ F
             T[:, :3, 3] = (T[:, :3, 3] - pivot) @ A.T + pivot
             results[key] = T.astype(np.float32)
     for key in ('ann_info', 'eval_ann_info'):

@@ -29,7 +29,7 @@ class MultiViewHorizontalFlip(BaseTransform):
         results['flip'] = flip
         if not flip:
             return results
-        if 'img_shape' in results and 'valid_shape' in results:
+        if 'valid_shape' in results:
             raise ValueError('MultiViewHorizontalFlip: place it before MultiViewResizePad (a '
                              'padded image would move its padding to the left)')
         for prefix in ('', 'target_'):
@@ -51,10 +51,5 @@ class MultiViewHorizontalFlip(BaseTransform):
             if with_yaw:
                 t[:, 6] = -t[:, 6]
             return t
-        # the camera's own mirror F acts on the right of R: flip the rotation's first column
-        for key in ('cam2world', 'target_cam2world'):
-            if key in results and len(results[key]):
-                results[key] = results[key].copy()
-                results[key][:, :3, :3] = results[key][:, :3, :3] @ _MIRROR_CAMERA.astype(
-                    np.float32)
-        return transform_scene(results, _MIRROR_WORLD, pivot, mirror_boxes)
+        return transform_scene(results, _MIRROR_WORLD, pivot, mirror_boxes,
+                               camera_side=_MIRROR_CAMERA)

@@ -4,6 +4,9 @@ from mmcv.transforms import BaseTransform
 from mmdet3d.registry import TRANSFORMS
 
 
+_LUMA = np.array([0.299, 0.587, 0.114], np.float32)  # ITU-R 601 luma of RGB
+
+
 @TRANSFORMS.register_module()
 class MultiViewPhotometricJitter(BaseTransform):
     """Random brightness, contrast, saturation and hue, then blur and sensor noise, on the source
@@ -26,8 +29,9 @@ class MultiViewPhotometricJitter(BaseTransform):
                  hue: float = 0.02, blur_prob: float = 0.2, blur_sigma=(0.3, 1.0),
                  noise_std: float = 3.0, per_view: bool = True, targets: bool = False,
                  prob: float = 1.0):
-        for name, v, hi in (('prob', prob, 1), ('brightness', brightness, 1), ('contrast', contrast, 1),
-                            ('saturation', saturation, 1), ('hue', hue, 0.5),
+        for name, v, hi in (('prob', prob, 1), ('brightness', brightness, 1),
+                            ('contrast', contrast, 1), ('saturation', saturation, 1),
+                            ('hue', hue, 0.5),
                             ('blur_prob', blur_prob, 1), ('noise_std', noise_std, 255)):
             if not 0 <= v <= hi:
                 raise ValueError(f'MultiViewPhotometricJitter: {name} must be in [0, {hi}], '
@@ -55,9 +59,9 @@ class MultiViewPhotometricJitter(BaseTransform):
     def apply(img: np.ndarray, p: dict) -> np.ndarray:
         """(H, W, 3) uint8 RGB and one draw -> (H, W, 3) uint8 RGB."""
         x = img.astype(np.float32) * p['brightness']
-        grey = x @ np.array([0.299, 0.587, 0.114], np.float32)  # (H, W), ITU-R 601 luma
-        x = (x - grey.mean()) * p['contrast'] + grey.mean()
-        grey = (x @ np.array([0.299, 0.587, 0.114], np.float32))[..., None]
+        mean = float((x @ _LUMA).mean())
+        x = (x - mean) * p['contrast'] + mean
+        grey = (x @ _LUMA)[..., None]  # (H, W, 1)
         x = grey + (x - grey) * p['saturation']
         if p['hue']:
             # OpenCV's float HSV: H in degrees [0, 360), S and V as given (V may exceed 1 here)
