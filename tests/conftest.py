@@ -46,6 +46,26 @@ def tiny_split_oriented(tmp_path_factory):
     return str(out), info
 
 
+@pytest.fixture(scope='session')
+def tiny_split_v2(tmp_path_factory):
+    """Two SynthRooms v2 scenes x 20 views."""
+    from mvsdet.data_tools.synthrooms import create_split
+    out = tmp_path_factory.mktemp('synthrooms_v2')
+    info = create_split(str(out), 'tiny', 2, 20, seed=7, boxes='aligned', workers=1,
+                        progress=False, style='v2')
+    return str(out), info
+
+
+@pytest.fixture(scope='session')
+def tiny_split_ood(tmp_path_factory):
+    """Two out-of-distribution SynthRooms scenes x 20 views, oriented boxes."""
+    from mvsdet.data_tools.synthrooms import create_split
+    out = tmp_path_factory.mktemp('synthrooms_ood')
+    info = create_split(str(out), 'tiny', 2, 20, seed=9, boxes='oriented', workers=1,
+                        progress=False, style='ood')
+    return str(out), info
+
+
 TINY_CONFIGS = {'mvsdet': 'configs/mvsdet/mvsdet_tiny_synthrooms.py',
                 'mvsdet_paper': 'configs/mvsdet/mvsdet_tiny_synthrooms_paper.py',
                 'imvoxelnet': 'configs/imvoxelnet/imvoxelnet_tiny_synthrooms.py',

@@ -2,6 +2,7 @@
 
   python tools/create_data.py synthrooms --out-dir DIR --split NAME --num-scenes N
          --views-per-scene V --seed S [--boxes aligned|oriented] [--image-size 240x320]
+         [--style v1|v2|ood] [--style-items materials,light,...]
   python tools/create_data.py scannet --root DIR --out-dir OUT --split NAME --split-file FILE
          [--frames-per-scene 300]
   python tools/create_data.py arkitscenes --root DIR --out-dir OUT --split train|val
@@ -12,6 +13,16 @@
 import argparse
 import sys
 import time
+
+
+def _items(s):
+    from mvsdet.data_tools.synthrooms_v2 import ITEMS
+    items = tuple(x for x in s.split(',') if x)
+    bad = [x for x in items if x not in ITEMS]
+    if bad or not items:
+        raise argparse.ArgumentTypeError(f'unknown items {bad} (expected comma-separated names of '
+                                         f'{", ".join(ITEMS)})')
+    return items
 
 
 def _size(s):
@@ -51,6 +62,14 @@ def main(argv=None):
     s.add_argument('--boxes', choices=['aligned', 'oriented'], default='aligned')
     s.add_argument('--image-size', type=_size, default=(240, 320))
     s.add_argument('--workers', type=positive_int, default=2)
+    s.add_argument('--style', choices=['v1', 'v2', 'ood'], default='v1',
+                   help='v1: the released benchmark; v2: more varied rooms (materials, shadowed '
+                        'light, sensor effects, clutter, templates, room shapes, camera paths); '
+                        'ood: v2 drawn from texture families, lights, clutter and templates v2 '
+                        'never uses')
+    s.add_argument('--style-items', type=_items, default=None,
+                   help='v2/ood only: keep only these comma-separated additions (of materials, '
+                        'light, sensor, clutter, shapes, rooms, cameras), the others as in v1')
     s.add_argument('--overwrite', action='store_true')
     for name in ('scannet', 'arkitscenes'):
         c = sub.add_parser(name, help=f'convert the {name} release layout')
@@ -92,8 +111,10 @@ def main(argv=None):
 def _run(a):
     if a.dataset == 'synthrooms':
         from mvsdet.data_tools.synthrooms import create_split
+        if a.style_items is not None and a.style == 'v1':
+            raise ValueError('--style-items needs --style v2 or ood')
         out = create_split(a.out_dir, a.split, a.num_scenes, a.views_per_scene, a.seed, a.boxes,
-                           a.image_size, a.workers, a.overwrite)
+                           a.image_size, a.workers, a.overwrite, style=a.style, items=a.style_items)
     elif a.dataset == 'scannet':
         from mvsdet.data_tools.scannet import convert_scannet
         out = convert_scannet(a.root, a.out_dir, a.split, a.split_file, a.frames_per_scene,

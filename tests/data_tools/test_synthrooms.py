@@ -41,13 +41,16 @@ def _world_poses(root, scene):
     return A, K
 
 
-def test_layout_and_info_format(tiny_split):
-    root, info_path = tiny_split
+@pytest.mark.parametrize('which', ['tiny_split', 'tiny_split_v2'])
+def test_layout_and_info_format(which, request):
+    root, info_path = request.getfixturevalue(which)
     info = _load(root, info_path)
     assert info['metainfo']['classes'][0] == 'cabinet' and len(info['metainfo']['classes']) == 18
-    assert len(info['data_list']) == 4
+    assert len(info['data_list']) == (4 if which == 'tiny_split' else 2)
+    assert info['metainfo'].get('style', 'v1') == ('v1' if which == 'tiny_split' else 'v2')
     for s in info['data_list']:
-        assert len(s['img_paths']) == 12 and len(s['cam2world']) == 12
+        n = 12 if which == 'tiny_split' else 20
+        assert len(s['img_paths']) == n and len(s['cam2world']) == n
         img = cv2.imread(osp.join(root, s['img_paths'][0]))
         assert img.shape == (240, 320, 3)
         assert osp.basename(s['img_paths'][3]) == '00003.jpg'
@@ -60,10 +63,12 @@ def test_layout_and_info_format(tiny_split):
         assert not np.allclose(s['axis_align_matrix'], np.eye(4))
 
 
-def test_same_arguments_same_bytes(tmp_path, tiny_split):
-    root, info_path = tiny_split
-    again = create_split(str(tmp_path), 'tiny', 1, 12, seed=7, boxes='aligned', workers=1,
-                         progress=False)
+@pytest.mark.parametrize('which', ['tiny_split', 'tiny_split_v2'])
+def test_same_arguments_same_bytes(tmp_path, which, request):
+    root, info_path = request.getfixturevalue(which)
+    style = 'v1' if which == 'tiny_split' else 'v2'
+    again = create_split(str(tmp_path), 'tiny', 1, 12 if style == 'v1' else 20, seed=7,
+                         boxes='aligned', workers=1, progress=False, style=style)
     a, b = _load(root, info_path)['data_list'][0], _load(str(tmp_path), again)['data_list'][0]
     assert a == b
     for rel in a['img_paths'][:3] + a['depth_paths'][:3]:
@@ -77,8 +82,9 @@ def test_refuses_to_overwrite_info(tmp_path):
     create_split(str(tmp_path), 'x', 1, 2, seed=1, workers=1, progress=False, overwrite=True)
 
 
-def test_depth_reprojects_consistently_into_neighbours(tiny_split):
-    root, info_path = tiny_split
+@pytest.mark.parametrize('which', ['tiny_split', 'tiny_split_v2', 'tiny_split_ood'])
+def test_depth_reprojects_consistently_into_neighbours(which, request):
+    root, info_path = request.getfixturevalue(which)
     info = _load(root, info_path)
     for s in info['data_list'][:2]:
         A, K = _world_poses(root, s)
@@ -121,7 +127,8 @@ def _points_in_box(pts, box):
         (np.abs(rel[:, 2]) <= d[2] / 2 + 0.01)
 
 
-@pytest.mark.parametrize('which', ['tiny_split', 'tiny_split_oriented'])
+@pytest.mark.parametrize('which', ['tiny_split', 'tiny_split_oriented', 'tiny_split_v2',
+                                   'tiny_split_ood'])
 def test_every_gt_box_is_seen_by_some_depth_map(which, request):
     root, info_path = request.getfixturevalue(which)
     info = _load(root, info_path)
@@ -146,9 +153,10 @@ def _half(K):
     return K
 
 
+@pytest.mark.parametrize('style', ['v1', 'v2', 'ood'])
 @pytest.mark.parametrize('boxes', ['aligned', 'oriented'])
-def test_box_corners_bound_the_drawn_object(boxes):
-    g = generate_scene(seed=3, index=1, n_views=8, boxes=boxes, image_size=(120, 160))
+def test_box_corners_bound_the_drawn_object(boxes, style):
+    g = generate_scene(seed=3, index=1, n_views=8, boxes=boxes, image_size=(120, 160), style=style)
     K = g['K']
     cam2world = g['scene'].world_from_room @ g['cam2room']
     dim = 6 if boxes == 'aligned' else 7

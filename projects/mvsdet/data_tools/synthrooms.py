@@ -374,6 +374,12 @@ class Scene:
     objects: List[Dict] = field(default_factory=list)  # class name, label, box (room frame)
     world_from_room: np.ndarray = None  # (4, 4): room frame -> the frame boxes are given in
     raw_from_world: np.ndarray = None  # (4, 4): that frame -> the frame poses are stored in
+    # v2 only (see synthrooms_v2): light colours, what AO and cameras must respect, the style
+    light_rgb: Optional[torch.Tensor] = None  # (L, 3) colour x intensity of each light
+    ambient: Optional[torch.Tensor] = None  # (3,)
+    footprints: Optional[torch.Tensor] = None  # (F, 4) xy min / max of what stands on the floor
+    blocks: Optional[List] = None  # [(lo (3,), hi (3,))] AABBs of everything solid
+    record: Optional[Dict] = None  # what the scene drew: texture families, lights, clutter, ...
 
 
 def _rect_overlap(a, b, margin=0.03):
@@ -556,15 +562,15 @@ def _screen_rects(scene: Scene, proj: torch.Tensor, H: int, W: int) -> List:
     return rects
 
 
-def render_view(scene: Scene, K: torch.Tensor, cam2room: torch.Tensor, H: int, W: int,
-                exposure: float = 1.0) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Ray-cast one view of a scene.
+def cast_rays(scene: Scene, K: torch.Tensor, cam2room: torch.Tensor, H: int, W: int):
+    """The nearest surface along every pixel's ray (room faces and parts).
 
     Args:
         K (3, 3) intrinsics, cam2room (4, 4) camera-to-room pose, image size H x W.
     Returns:
-        rgb (H, W, 3) uint8, depth (H, W) float32 camera z in metres, inst (H, W) int64 object
-        index per pixel (-1 for room surfaces).
+        o (3,) camera centre, dirs (H, W, 3) ray directions with camera z = 1 (so t is depth),
+        depth (H, W) camera z, part (H, W) long part index (-1 for a room face), axis and side
+        (H, W) long: the room face each ray leaves through (face = 2 * axis + side).
     """
     o, dirs = geometry.pixel_rays(K[None].float(), cam2room[None].float(), H, W)
     o, dirs = o[0], dirs[0].reshape(H, W, 3)  # directions have camera z = 1: t is depth
@@ -576,7 +582,6 @@ def render_view(scene: Scene, K: torch.Tensor, cam2room: torch.Tensor, H: int, W
     t_axis = torch.where(dirs > 0, (hi - o) * inv, (lo - o) * inv)  # (H, W, 3)
     depth, axis = t_axis.min(-1)
     side = torch.gather((dirs > 0).long(), -1, axis[..., None])[..., 0]
-    face = axis * 2 + side  # 0: -x, 1: +x, 2: -y, 3: +y, 4: floor, 5: ceiling
     part = torch.full((H, W), -1, dtype=torch.long)
     proj = geometry.projection_matrices(K[None].double(), cam2room[None].double())[0]
     for q, rect in enumerate(_screen_rects(scene, proj, H, W)):
@@ -598,6 +603,18 @@ def render_view(scene: Scene, K: torch.Tensor, cam2room: torch.Tensor, H: int, W
             depth[v0:v1, u0:u1] = torch.where(hit, tmin, zb)
             part[v0:v1, u0:u1] = torch.where(hit, torch.full_like(hit, q, dtype=torch.long),
                                              part[v0:v1, u0:u1])
+    return o, dirs, depth, part, axis, side
+
+
+def surface_at(scene: Scene, o, dirs, depth, part, axis, side):
+    """Geometry of the surfaces ``cast_rays`` found, all (H, W, ...).
+
+    Returns a dict: ``pts`` (H, W, 3) room-frame points, ``normal`` (H, W, 3) unit normals facing
+    the room (outwards for parts, inwards for room faces), ``u``, ``v`` (H, W) texture coordinates
+    in metres, ``mat`` (H, W) material ids, ``is_part`` (H, W) bool and ``face`` (H, W) the room
+    face (meaningful where not ``is_part``).
+    """
+    face = axis * 2 + side  # 0: -x, 1: +x, 2: -y, 3: +y, 4: floor, 5: ceiling
     pts = o + dirs * depth[..., None]  # (H, W, 3) room frame
     # surface frames: room faces
     is_part = part >= 0
@@ -624,6 +641,22 @@ def render_view(scene: Scene, K: torch.Tensor, cam2room: torch.Tensor, H: int, W
     u = torch.gather(coords, -1, ua[..., None])[..., 0]
     v = torch.gather(coords, -1, va[..., None])[..., 0]
     mat = torch.where(is_part, scene.part_mat[part.clamp(min=0)], scene.room_mats[face])
+    return dict(pts=pts, normal=n_world, u=u, v=v, mat=mat, is_part=is_part, face=face)
+
+
+def render_view(scene: Scene, K: torch.Tensor, cam2room: torch.Tensor, H: int, W: int,
+                exposure: float = 1.0) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Ray-cast one view of a scene.
+
+    Args:
+        K (3, 3) intrinsics, cam2room (4, 4) camera-to-room pose, image size H x W.
+    Returns:
+        rgb (H, W, 3) uint8, depth (H, W) float32 camera z in metres, inst (H, W) int64 object
+        index per pixel (-1 for room surfaces).
+    """
+    o, dirs, depth, part, axis, side = cast_rays(scene, K, cam2room, H, W)
+    srf = surface_at(scene, o, dirs, depth, part, axis, side)
+    pts, n_world, u, v, mat, is_part = (srf[k] for k in ('pts', 'normal', 'u', 'v', 'mat', 'is_part'))
     albedo = shade_albedo(scene.materials, mat.reshape(-1), u.reshape(-1), v.reshape(-1))
     albedo = albedo.reshape(H, W, 3)
     light = torch.full((H, W), 0.28)
@@ -657,37 +690,46 @@ def scene_rng(seed: int, index: int) -> np.random.Generator:
 
 
 def generate_scene(seed: int, index: int, n_views: int, boxes: str = 'aligned',
-                   image_size=(240, 320), frames: Optional[Sequence[int]] = None):
+                   image_size=(240, 320), frames: Optional[Sequence[int]] = None,
+                   style: str = 'v1', items: Optional[Sequence[str]] = None):
     """Build and render one scene in memory.
 
     ``frames`` renders only those frames of the ``n_views``-frame trajectory (each exactly as the
     full scene has it; boxes are then kept by their visibility in these frames): tests use it
-    to make a few views of a scene cheaply.
+    to make a few views of a scene cheaply. ``style``: 'v1' | 'v2' | 'ood' (``synthrooms_v2``);
+    ``items`` turns on only some of v2's additions (default: all).
 
     Returns:
         dict with ``scene`` (Scene), ``K`` (3, 3), ``cam2room`` (V, 4, 4), ``rgb`` (V, H, W, 3)
         uint8, ``depth`` (V, H, W) float32 metres, ``inst`` (V, H, W) object index per pixel,
         ``boxes`` (n, 6|7) in the annotation frame and ``labels`` (n,), after dropping objects
-        that no view sees.
+        that no view sees, and ``record`` (what the scene drew; None for v1).
     """
+    from . import synthrooms_v2
+    spec = synthrooms_v2.get_style(style, items)
     H, W = image_size
-    rng = scene_rng(seed, index)
-    scene = build_scene(rng, boxes)
-    cam2room = sample_trajectory(rng, scene, n_views)
-    f = rng.uniform(0.85, 0.95) * W
-    K = torch.tensor([[f, 0, (W - 1) / 2 + rng.uniform(-2, 2)],
-                      [0, f, (H - 1) / 2 + rng.uniform(-2, 2)], [0, 0, 1]], dtype=torch.float64)
-    # smooth auto-exposure drift
-    ph = rng.uniform(0, 2 * math.pi)
-    exposure = 1 + 0.08 * np.sin(np.linspace(0, rng.uniform(2, 5), n_views) + ph)
-    rgb, depth, inst = [], [], []
-    frames = range(n_views) if frames is None else [int(v) for v in frames]
-    cam2room = cam2room[list(frames)]
-    for v, pose in zip(frames, cam2room):
-        c, d, i = render_view(scene, K, pose, H, W, float(exposure[v]))
-        rgb.append(c)
-        depth.append(d)
-        inst.append(i)
+    if spec is not None:
+        scene, K, cam2room, rgb, depth, inst, rng = synthrooms_v2.generate(
+            seed, index, n_views, boxes, image_size, frames, spec)
+    else:
+        rng = scene_rng(seed, index)
+        scene = build_scene(rng, boxes)
+        cam2room = sample_trajectory(rng, scene, n_views)
+        f = rng.uniform(0.85, 0.95) * W
+        K = torch.tensor([[f, 0, (W - 1) / 2 + rng.uniform(-2, 2)],
+                          [0, f, (H - 1) / 2 + rng.uniform(-2, 2)], [0, 0, 1]], dtype=torch.float64)
+        # smooth auto-exposure drift
+        ph = rng.uniform(0, 2 * math.pi)
+        exposure = 1 + 0.08 * np.sin(np.linspace(0, rng.uniform(2, 5), n_views) + ph)
+        rgb, depth, inst = [], [], []
+        frames = range(n_views) if frames is None else [int(v) for v in frames]
+        cam2room = cam2room[list(frames)]
+        for v, pose in zip(frames, cam2room):
+            c, d, i = render_view(scene, K, pose, H, W, float(exposure[v]))
+            rgb.append(c)
+            depth.append(d)
+            inst.append(i)
+        rgb, depth = np.stack(rgb), np.stack(depth)
     inst = np.stack(inst)
     n_obj = len(scene.objects)
     counts = np.stack([np.bincount(i[i >= 0], minlength=n_obj) for i in inst]) if n_obj else \
@@ -716,17 +758,18 @@ def generate_scene(seed: int, index: int, n_views: int, boxes: str = 'aligned',
             yaw = (o['yaw'] + room_yaw + math.pi) % (2 * math.pi) - math.pi
             out_boxes.append([*c, dx, dy, dz, yaw])
         labels.append(o['label'])
-    return dict(scene=scene, K=K.numpy(), cam2room=cam2room.numpy(), rgb=np.stack(rgb),
-                depth=np.stack(depth), inst=inst, keep=keep,
+    return dict(scene=scene, K=K.numpy(), cam2room=cam2room.numpy(), rgb=rgb,
+                depth=depth, inst=inst, keep=keep, record=scene.record,
                 boxes=np.array(out_boxes, dtype=np.float64).reshape(-1, 6 if boxes == 'aligned' else 7),
                 labels=np.array(labels, dtype=np.int64))
 
 
 def write_scene(out_dir: str, scene_id: str, seed: int, index: int, n_views: int, boxes: str,
-                image_size) -> dict:
+                image_size, style: str = 'v1', items: Optional[Sequence[str]] = None) -> dict:
     """Render one scene and write it in the ScanNet posed-images layout. Returns its info dict."""
     from ..io import SceneDirWriter, encode_depth_png, encode_jpg, matrix_text
-    g = generate_scene(seed, index, n_views, boxes, image_size)
+    g = generate_scene(seed, index, n_views, boxes, image_size, style=style, items=items)
+    quality = g['record']['jpeg_quality'] if g['record'] else 92
     scene = g['scene']
     world_from_room, raw_from_world = scene.world_from_room, scene.raw_from_world
     cam2raw = raw_from_world @ world_from_room @ g['cam2room']
@@ -737,10 +780,10 @@ def write_scene(out_dir: str, scene_id: str, seed: int, index: int, n_views: int
     with SceneDirWriter(out_dir, scene_id) as w:
         w.write('intrinsic.txt', matrix_text(K4))
         for v in range(n_views):
-            w.write(f'{v:05d}.jpg', encode_jpg(g['rgb'][v]))
+            w.write(f'{v:05d}.jpg', encode_jpg(g['rgb'][v], quality))
             w.write(f'{v:05d}.png', encode_depth_png(g['depth'][v]))
             w.write(f'{v:05d}.txt', matrix_text(cam2raw[v]))
-    return dict(
+    info = dict(
         sample_idx=scene_id,
         img_paths=[osp.join(rel, f'{v:05d}.jpg') for v in range(n_views)],
         depth_paths=[osp.join(rel, f'{v:05d}.png') for v in range(n_views)],
@@ -752,6 +795,9 @@ def write_scene(out_dir: str, scene_id: str, seed: int, index: int, n_views: int
         instances=[dict(bbox_3d=b.tolist(), bbox_label_3d=int(l))
                    for b, l in zip(g['boxes'], g['labels'])],
     )
+    if g['record'] is not None:
+        info['synthrooms_style'] = g['record']
+    return info
 
 
 def _write_scene_star(args):
@@ -760,9 +806,15 @@ def _write_scene_star(args):
 
 def create_split(out_dir: str, split: str, num_scenes: int, views_per_scene: int, seed: int,
                  boxes: str = 'aligned', image_size=(240, 320), workers: int = 2,
-                 overwrite: bool = False, progress: bool = True) -> str:
-    """Generate ``num_scenes`` scenes and ``<out_dir>/synthrooms_infos_<split>.pkl``. Returns its path."""
+                 overwrite: bool = False, progress: bool = True, style: str = 'v1',
+                 items: Optional[Sequence[str]] = None) -> str:
+    """Generate ``num_scenes`` scenes and ``<out_dir>/synthrooms_infos_<split>.pkl``. Returns its path.
+
+    ``style`` 'v1' | 'v2' | 'ood'; ``items`` (v2 and ood only) keeps only those v2 additions.
+    """
     from ..io import atomic_dump_pickle, check_int_at_least, prepare_output
+    from .synthrooms_v2 import get_style
+    spec = get_style(style, items)  # checks both before anything is written
     for name, v, lo in (('--num-scenes', num_scenes, 1), ('--views-per-scene', views_per_scene, 1),
                         ('--seed', seed, 0), ('--workers', workers, 1)):
         check_int_at_least(name, v, lo)
@@ -780,8 +832,8 @@ def create_split(out_dir: str, split: str, num_scenes: int, views_per_scene: int
     pattern = f'.tmp-{split}_' + '[0-9]' * 4 + '-*'
     for stale in glob.glob(osp.join(out_dir, 'posed_images', pattern)):
         shutil.rmtree(stale, ignore_errors=True)
-    jobs = [(out_dir, f'{split}_{i:04d}', seed, i, views_per_scene, boxes, tuple(image_size))
-            for i in range(num_scenes)]
+    jobs = [(out_dir, f'{split}_{i:04d}', seed, i, views_per_scene, boxes, tuple(image_size),
+             style, None if items is None else tuple(items)) for i in range(num_scenes)]
     infos = []
     bar = _progress(num_scenes, f'synthrooms {split}') if progress else None
     if workers > 1:
@@ -799,6 +851,8 @@ def create_split(out_dir: str, split: str, num_scenes: int, views_per_scene: int
                     categories={c: i for i, c in enumerate(classes)}, box_type_3d='depth',
                     with_yaw=boxes == 'oriented', boxes=boxes, seed=seed,
                     views_per_scene=views_per_scene, image_size=list(image_size))
+    if spec is not None:  # v1's info files stay as they were
+        metainfo.update(info_version='1.2', style=style, style_items=list(spec.items))
     atomic_dump_pickle(dict(metainfo=metainfo, data_list=infos), info_path)
     return info_path
 
