@@ -355,16 +355,30 @@ def _test_table(results):
     return '\n'.join(lines)
 
 
-def _ensure_data(data_root, quick):
+DEFAULT_SPLITS = {'v1': (('train', 200, 1), ('val', 50, 2)),
+                  'v2': (('train', 200, 101), ('val', 50, 102))}
+
+
+def _ensure_data(data_root, quick, style='v1'):
+    """Generate the style's missing default splits; refuse splits of another style."""
+    import pickle
+
     from mvsdet.data_tools.synthrooms import create_split
     if quick:
         for split, n, seed in (('train', 4, 1), ('val', 2, 2)):
-            create_split(data_root, split, n, 12, seed, workers=1, progress=False)
+            create_split(data_root, split, n, 12, seed, workers=1, progress=False, style=style)
         return
-    for split, n, seed in (('train', 200, 1), ('val', 50, 2)):
-        if not osp.exists(osp.join(data_root, f'synthrooms_infos_{split}.pkl')):
-            print(f'[benchmark] generating the default SynthRooms {split} split (seed {seed})')
-            create_split(data_root, split, n, 50, seed)
+    for split, n, seed in DEFAULT_SPLITS[style]:
+        info = osp.join(data_root, f'synthrooms_infos_{split}.pkl')
+        if not osp.exists(info):
+            print(f'[benchmark] generating the default SynthRooms {style} {split} split (seed {seed})')
+            create_split(data_root, split, n, 50, seed, style=style)
+            continue
+        with open(info, 'rb') as f:
+            have = pickle.load(f)['metainfo'].get('style', 'v1')
+        if have != style:
+            raise SystemExit(f'[benchmark] {info}: a SynthRooms {have} split, this call gives '
+                             f'--style {style}')
 
 
 # the paper's ablation tables (Sec. 4.4, Tab. 3-5, Fig. 7): title, runs, memory reference run
@@ -459,6 +473,10 @@ def main(argv=None):
     p.add_argument('--score-as', choices=SCORED_SPLITS, default='test',
                    help='with --score-test: the key the figures go under (ood_test: the '
                    'out-of-distribution test split)')
+    p.add_argument('--style', choices=['v1', 'v2'], default='v1',
+                   help='the SynthRooms style of --data-root: missing default splits are '
+                        'generated in it (v1: train seed 1, val seed 2; v2: seeds 101, 102), and '
+                        'a data root or suite JSON of the other style is refused')
     p.add_argument('--run-one', help=argparse.SUPPRESS)
     a = p.parse_args(argv)
     if a.run_one:  # child process: one run, JSON on the last line of stdout
@@ -490,7 +508,7 @@ def main(argv=None):
 
 def _train_suite(a, argv, iters):
     """Train (or resume) the suite's runs and write its JSON and Markdown."""
-    _ensure_data(a.data_root, a.quick)
+    _ensure_data(a.data_root, a.quick, a.style)
     suite = [(name, config, {**options, **(a.cfg_options or {})})
              for name, config, options in SUITES[a.suite]]
     by_name = {r[0]: r for r in suite}
@@ -505,6 +523,10 @@ def _train_suite(a, argv, iters):
     stem = osp.join(a.out_dir, f'synthrooms_{a.suite}' + ('_quick' if a.quick else ''))
     if a.resume and osp.exists(stem + '.json'):
         prev = _read_suite(stem, iters, '--resume')
+        if prev.get('style', 'v1') != a.style:
+            raise SystemExit(f'[benchmark] --resume: {stem}.json holds SynthRooms '
+                             f'{prev.get("style", "v1")} runs, this call gives --style {a.style}; '
+                             'write it to another --out-dir')
         kept = {k: prev[k] for k in KEPT_KEYS if k in prev}
         for name, r in prev['methods'].items():
             if 'same_run_as' not in r:
@@ -644,7 +666,7 @@ def _write(stem, a, argv, results, iters, t0, partial, kept=None):
     """Results so far, atomically: a run stopped half-way still leaves every finished figure.
     ``command`` and ``git_rev`` are this call's; each seed records the command that trained it."""
     from mvsdet.io import atomic_write_bytes
-    out = dict(suite=a.suite, methods=results, iters=iters, quick=a.quick,
+    out = dict(suite=a.suite, methods=results, iters=iters, quick=a.quick, style=a.style,
                command=_command(argv), git_rev=git_revision(), data_root=a.data_root,
                seconds=time.time() - t0, seeds=a.seeds, partial=partial, **(kept or {}))
     os.makedirs(a.out_dir, exist_ok=True)

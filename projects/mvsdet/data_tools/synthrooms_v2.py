@@ -461,6 +461,9 @@ def _c_rug(rng):
     return [_P(-a / 2, a / 2, -b / 2, b / 2, 0, 0.008, 0)], 'rug'
 
 
+FOLIAGE = 5  # the clutter material slot after the five object ones: a green
+
+
 def _c_plant(rng):
     r, h = rng.uniform(0.1, 0.2), rng.uniform(0.2, 0.4)
     parts = [_P(-r, r, -r, r, 0, h, 1), _P(-0.015, 0.015, -0.015, 0.015, h, h + 0.25, 2)]
@@ -468,7 +471,8 @@ def _c_plant(rng):
         c = rng.uniform(-0.25, 0.25, 2)
         s = rng.uniform(0.06, 0.16, 3)
         z = h + rng.uniform(0.1, 0.6)
-        parts.append(_P(c[0] - s[0], c[0] + s[0], c[1] - s[1], c[1] + s[1], z - s[2], z + s[2], 0))
+        parts.append(_P(c[0] - s[0], c[0] + s[0], c[1] - s[1], c[1] + s[1], z - s[2], z + s[2],
+                        FOLIAGE))
     return parts, 'floor'
 
 
@@ -680,12 +684,16 @@ def _place_clutter(rng, style, boxes, room, objects, placed, arch, parts, footpr
     placed_kinds = set()
     m0 = len(mats)
     mats += [random_material(rng, 'object', style) for _ in range(5)]
+    leaf = list(random_material(rng, 'object', style))
+    leaf[1] = _hsv(rng.uniform(0.22, 0.4), rng.uniform(0.4, 0.8), rng.uniform(0.25, 0.6))
+    leaf[2] = np.clip(leaf[1] * rng.uniform(0.4, 0.8), 0.02, 1)
+    mats.append(tuple(leaf))
 
     def add(local, center, yaw):
         c, s = math.cos(yaw), math.sin(yaw)
         for (pc, ph, slot) in local:
             pcw = np.array([c * pc[0] - s * pc[1], s * pc[0] + c * pc[1], pc[2]]) + center
-            parts.append((pcw, np.array(ph), yaw, m0 + min(slot, 4), -1))
+            parts.append((pcw, np.array(ph), yaw, m0 + min(slot, FOLIAGE), -1))
 
     if 'skirting' in kinds:  # boards along the walls, broken where something sits on the floor
         h, t = rng.uniform(0.06, 0.12), rng.uniform(0.01, 0.018)

@@ -468,3 +468,20 @@ def test_score_as_ood_test_keeps_the_test_figures(tmp_path, monkeypatch):
     md = (tmp_path / 'synthrooms_main.md').read_text()
     assert '| mvsdet | test: t.pkl |' in md and '| mvsdet | ood_test: ood.pkl |' in md
     assert '| mvsdet | val |' in md
+
+
+def test_style_guards_the_data_root_and_the_resumed_suite(tmp_path):
+    from mvsdet.data_tools.synthrooms import create_split
+    bench = load_tool('analysis_tools/benchmark.py')
+    root = str(tmp_path / 'data')
+    for split in ('train', 'val'):
+        create_split(root, split, 1, 2, seed=1, workers=1, progress=False, style='v2')
+    with pytest.raises(SystemExit, match='a SynthRooms v2 split, this call gives --style v1'):
+        bench._ensure_data(root, False, 'v1')
+    bench._ensure_data(root, False, 'v2')  # its own style: nothing to generate, nothing refused
+    out = tmp_path / 'out'
+    out.mkdir()
+    (out / 'synthrooms_main.json').write_text(json.dumps(dict(iters=3000, methods={})))
+    with pytest.raises(SystemExit, match='holds SynthRooms v1 runs, this call gives --style v2'):
+        bench.main(['--suite', 'main', '--data-root', root, '--out-dir', str(out), '--resume',
+                    '--style', 'v2'])

@@ -1,0 +1,113 @@
+"""How far each SynthRooms v2 addition moves the rooms from what a v1-trained model knows.
+
+For each row, a split of the same seed is generated with one style (v1; v2 with a single addition
+on; all of v2; ood) and the released checkpoints are scored on it with ``tools/test.py``. The
+drop from the v1 row is how much that addition changes what the model sees; depth figures say
+whether the drop is in the depth or after it.
+
+    python tools/analysis_tools/synthrooms_style_gap.py [--releases mvsdet imvoxelnet nerfdet]
+        [--num-scenes 20] [--views-per-scene 50] [--seed 12] [--data-root data/synthrooms_gap]
+        [--out results/synthrooms_style_gap.json]
+
+Rows already in ``--out`` with the same options are kept (the run resumes); splits already on
+disk are reused.
+"""
+import argparse
+import json
+import os
+import os.path as osp
+import sys
+import time
+
+ROOT = osp.dirname(osp.dirname(osp.dirname(osp.abspath(__file__))))
+sys.path.insert(0, osp.join(ROOT, 'tools', 'analysis_tools'))
+
+RELEASES = {
+    'mvsdet': ('configs/mvsdet/mvsdet_tiny_synthrooms.py', 'checkpoints/mvsdet_tiny_synthrooms.pth'),
+    'imvoxelnet': ('configs/imvoxelnet/imvoxelnet_tiny_synthrooms.py',
+                   'checkpoints/imvoxelnet_tiny_synthrooms.pth'),
+    'nerfdet': ('configs/nerfdet/nerfdet_tiny_synthrooms.py', 'checkpoints/nerfdet_tiny_synthrooms.pth'),
+}
+
+
+def rows():
+    """(row name, style, items or None)."""
+    from mvsdet.data_tools.synthrooms_v2 import ITEMS
+    return ([('v1', 'v1', None)] + [(f'v2_only_{i}', 'v2', (i,)) for i in ITEMS]
+            + [('v2', 'v2', None), ('ood', 'ood', None)])
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument('--releases', nargs='+', choices=sorted(RELEASES), default=['mvsdet'])
+    p.add_argument('--num-scenes', type=int, default=20)
+    p.add_argument('--views-per-scene', type=int, default=50)
+    p.add_argument('--seed', type=int, default=12)
+    p.add_argument('--data-root', default=osp.join(ROOT, 'data', 'synthrooms_gap'))
+    p.add_argument('--out', default=osp.join(ROOT, 'results', 'synthrooms_style_gap.json'))
+    p.add_argument('--rows', nargs='+', help='only these rows (default: all)')
+    a = p.parse_args(argv)
+    from benchmark import score_test
+    from mvsdet.data_tools.synthrooms import create_split
+    from mvsdet.engine.provenance import git_revision
+    from mvsdet.io import atomic_write_bytes
+
+    out = {}
+    if osp.exists(a.out):
+        with open(a.out) as f:
+            out = json.load(f)
+    out.setdefault('rows', {})
+    out.update(command='python ' + ' '.join([osp.relpath(osp.abspath(sys.argv[0]), ROOT)] + sys.argv[1:]),
+               note='released checkpoints (trained on v1) scored with tools/test.py on splits '
+                    'of one seed, one style each; v2_only_<item> turns on that v2 addition '
+                    'alone, the others as in v1')
+    todo = [r for r in rows() if not a.rows or r[0] in a.rows]
+    for name, style, items in todo:
+        split = f'gap_{name}'
+        options = dict(style=style, style_items=list(items) if items else None, seed=a.seed,
+                       num_scenes=a.num_scenes, views_per_scene=a.views_per_scene,
+                       ann_file=f'synthrooms_infos_{split}.pkl')
+        info = osp.join(a.data_root, options['ann_file'])
+        t0 = time.time()
+        if not osp.exists(info):
+            create_split(a.data_root, split, a.num_scenes, a.views_per_scene, a.seed,
+                         style=style, items=items)
+            gen_s = time.time() - t0
+        else:
+            gen_s = None
+        for rel in a.releases:
+            key = f'{rel}/{name}'
+            if out['rows'].get(key, {}).get('options') == options:
+                continue
+            config, ckpt = RELEASES[rel]
+            t1 = time.time()
+            m = score_test(config, {}, a.data_root, osp.join(ROOT, ckpt), options['ann_file'],
+                           osp.join(a.data_root, 'work', key.replace('/', '_')))
+            out['rows'][key] = dict(release=rel, row=name, options=options, checkpoint=ckpt,
+                                    config=config, generate_s=gen_s, test_s=round(time.time() - t1, 1),
+                                    **m)
+            out['git_rev'] = git_revision()
+            atomic_write_bytes(a.out, (json.dumps(out, indent=1) + '\n').encode())
+            print(f'[style-gap] {key}: mAP@0.25 {m.get("mAP_0.25")}, mAP@0.5 {m.get("mAP_0.50")}, '
+                  f'depth RMSE {m.get("depth_rmse")} (scene constant {m.get("depth_rmse_scene_constant")})',
+                  flush=True)
+    atomic_write_bytes(a.out[:-5] + '.md', table(out).encode())
+    return 0
+
+
+def table(out) -> str:
+    lines = ['# SynthRooms style gap', '', f'`{out["command"]}` at `{out.get("git_rev")}`', '',
+             out['note'] + '.', '',
+             '| release | row | mAP@0.25 | mAP@0.5 | depth RMSE (m) | scene-constant RMSE (m) | x v1 @0.25 |',
+             '| --- | --- | --- | --- | --- | --- | --- |']
+    for key, r in out['rows'].items():
+        base = out['rows'].get(f'{r["release"]}/v1', {}).get('mAP_0.25')
+        ratio = f'{r["mAP_0.25"] / base:.2f}' if base and r.get('mAP_0.25') is not None else ''
+        f = lambda k: '' if r.get(k) is None else f'{r[k]:.3f}'  # noqa: E731
+        lines.append(f'| {r["release"]} | {r["row"]} | {f("mAP_0.25")} | {f("mAP_0.50")} | '
+                     f'{f("depth_rmse")} | {f("depth_rmse_scene_constant")} | {ratio} |')
+    return '\n'.join(lines) + '\n'
+
+
+if __name__ == '__main__':
+    sys.exit(main())
