@@ -237,11 +237,12 @@ def _cfg_options(options, prefix=''):
     return words
 
 
-def score_test(config, options, data_root, checkpoint, ann_file, work_dir):
+def score_test(config, options, data_root, checkpoint, ann_file, work_dir, per_class=False):
     """``tools/test.py`` on ``checkpoint`` (a run of ``config`` with ``options``), its test loader
     reading ``ann_file`` in ``data_root`` -> ``{'ann_file', 'command', 'git_rev', <metric>...}``
-    (the ``ACCURACY_METRICS`` it reports), read from the JSON that mmengine's logger writes in
-    ``work_dir`` (emptied first, so the one JSON there is this call's)."""
+    (the ``ACCURACY_METRICS`` it reports, and with ``per_class`` each ``<class>_AP_<thr>``), read
+    from the JSON that mmengine's logger writes in ``work_dir`` (emptied first, so the one JSON
+    there is this call's)."""
     import shutil
     if osp.isdir(work_dir):
         shutil.rmtree(work_dir)
@@ -260,7 +261,8 @@ def score_test(config, options, data_root, checkpoint, ann_file, work_dir):
         metrics = json.load(f)
     rel = [osp.relpath(c, ROOT) if osp.isabs(c) and c.startswith(ROOT) else c for c in cmd]
     return dict(ann_file=ann_file, command=' '.join(['python'] + rel[1:]), git_rev=git_revision(),
-                **{k: _finite(metrics[k]) for k in ACCURACY_METRICS if k in metrics})
+                **{k: _finite(v) for k, v in metrics.items()
+                   if k in ACCURACY_METRICS or (per_class and '_AP_' in k)})
 
 
 def _final_checkpoint(work_root, name, seed, iters):

@@ -82,7 +82,7 @@ def main(argv=None):
             config, ckpt = RELEASES[rel]
             t1 = time.time()
             m = score_test(config, {}, a.data_root, osp.join(ROOT, ckpt), options['ann_file'],
-                           osp.join(a.data_root, 'work', key.replace('/', '_')))
+                           osp.join(a.data_root, 'work', key.replace('/', '_')), per_class=True)
             out['rows'][key] = dict(release=rel, row=name, options=options, checkpoint=ckpt,
                                     config=config, generate_s=gen_s, test_s=round(time.time() - t1, 1),
                                     **m)
