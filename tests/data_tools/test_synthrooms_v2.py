@@ -186,3 +186,19 @@ def test_create_data_refuses_items_without_v2(tmp_path):
     r = subprocess.run(cmd + ['--style', 'v2', '--style-items', 'lights'], capture_output=True, text=True)
     assert r.returncode == 2 and 'unknown items' in r.stderr
     assert not list(tmp_path.iterdir())
+
+
+def test_ambient_occlusion_darkens_edges_not_faces_parallel_to_a_wall():
+    scene = v2.build_scene(v2.scene_rng(1, 0), 'aligned', v2.get_style('v2'))
+    scene.footprints = torch.zeros(0, 4)
+    Lx, Ly, Lz = scene.room
+    # a part face 3 cm off the -x wall and facing the room; a floor point 3 cm from that wall
+    pts = torch.tensor([[[-Lx / 2 + 0.03, 0., 1.3], [-Lx / 2 + 0.03, 0., 0.]]])
+    srf = dict(pts=pts, normal=torch.tensor([[[1., 0, 0], [0, 0, 1.]]]),
+               is_part=torch.tensor([[True, False]]), face=torch.tensor([[0, 4]]))
+    ao = v2.ambient_occlusion(scene, srf)[0]
+    # closed form: the floor point meets the walls at edges (the -x one 3 cm away)
+    far = sum(math.exp(-d / 0.22) for d in (Lx - 0.03, Ly / 2, Ly / 2))  # the ceiling: parallel
+    assert abs(float(ao[1]) - (1 - 0.3 * (math.exp(-0.03 / 0.22) + far))) < 1e-5
+    # the face parallel to the wall: only the floor and ceiling planes, 1.3 m and more away
+    assert float(ao[0]) > 0.99

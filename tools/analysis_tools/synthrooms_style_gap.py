@@ -14,13 +14,11 @@ disk are reused.
 """
 import argparse
 import json
-import os
 import os.path as osp
 import sys
 import time
 
 ROOT = osp.dirname(osp.dirname(osp.dirname(osp.abspath(__file__))))
-sys.path.insert(0, osp.join(ROOT, 'tools', 'analysis_tools'))
 
 RELEASES = {
     'mvsdet': ('configs/mvsdet/mvsdet_tiny_synthrooms.py', 'checkpoints/mvsdet_tiny_synthrooms.pth'),
@@ -28,6 +26,16 @@ RELEASES = {
                    'checkpoints/imvoxelnet_tiny_synthrooms.pth'),
     'nerfdet': ('configs/nerfdet/nerfdet_tiny_synthrooms.py', 'checkpoints/nerfdet_tiny_synthrooms.pth'),
 }
+
+
+def _benchmark():
+    """benchmark.py beside this script, as a module (its test scoring is shared)."""
+    import importlib.util
+    spec = importlib.util.spec_from_file_location(
+        'mvsdet_benchmark', osp.join(ROOT, 'tools', 'analysis_tools', 'benchmark.py'))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 
 def rows():
@@ -46,11 +54,17 @@ def main(argv=None):
     p.add_argument('--data-root', default=osp.join(ROOT, 'data', 'synthrooms_gap'))
     p.add_argument('--out', default=osp.join(ROOT, 'results', 'synthrooms_style_gap.json'))
     p.add_argument('--rows', nargs='+', help='only these rows (default: all)')
+    p.add_argument('--table-only', action='store_true',
+                   help='run nothing: write the Markdown of --out from its JSON')
     a = p.parse_args(argv)
-    from benchmark import score_test
+    from mvsdet.io import atomic_write_bytes
+    if a.table_only:
+        with open(a.out) as f:
+            atomic_write_bytes(a.out[:-5] + '.md', table(json.load(f)).encode())
+        return 0
+    score_test = _benchmark().score_test
     from mvsdet.data_tools.synthrooms import create_split
     from mvsdet.engine.provenance import git_revision
-    from mvsdet.io import atomic_write_bytes
 
     out = {}
     if osp.exists(a.out):
@@ -106,7 +120,31 @@ def table(out) -> str:
         f = lambda k: '' if r.get(k) is None else f'{r[k]:.3f}'  # noqa: E731
         lines.append(f'| {r["release"]} | {r["row"]} | {f("mAP_0.25")} | {f("mAP_0.50")} | '
                      f'{f("depth_rmse")} | {f("depth_rmse_scene_constant")} | {ratio} |')
+    lines += per_class_table(out)
     return '\n'.join(lines) + '\n'
+
+
+def per_class_table(out, rows=('v1', 'v2', 'ood')):
+    """Per-class AP@0.25 of each release on the v1, v2 and ood rows, the classes that lose most
+    on ood first."""
+    lines = []
+    for rel in dict.fromkeys(r['release'] for r in out['rows'].values()):
+        got = {n: out['rows'].get(f'{rel}/{n}') for n in rows}
+        if any(v is None for v in got.values()):
+            continue
+        classes = [k[:-len('_AP_0.25')] for k in got['v1'] if k.endswith('_AP_0.25')]
+        if not classes:
+            continue
+        ap = {c: [got[n].get(f'{c}_AP_0.25') for n in rows] for c in classes}
+        order = sorted(classes, key=lambda c: (ap[c][2] or 0) - (ap[c][0] or 0))
+        lines += ['', f'## {rel}: AP@0.25 per class', '',
+                  '| class | ' + ' | '.join(rows) + ' | ood - v1 |',
+                  '| --- |' + ' --- |' * (len(rows) + 1)]
+        for c in order:
+            vals = ['' if v is None else f'{v:.3f}' for v in ap[c]]
+            d = '' if None in (ap[c][0], ap[c][2]) else f'{ap[c][2] - ap[c][0]:+.3f}'
+            lines.append(f'| {c} | ' + ' | '.join(vals) + f' | {d} |')
+    return lines
 
 
 if __name__ == '__main__':

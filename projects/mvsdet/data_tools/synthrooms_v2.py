@@ -372,8 +372,11 @@ def ambient_occlusion(scene: v1.Scene, srf: Dict) -> torch.Tensor:
     Lx, Ly, Lz = (float(x) for x in scene.room)
     d = torch.stack([pts[..., 0] + Lx / 2, Lx / 2 - pts[..., 0], pts[..., 1] + Ly / 2,
                      Ly / 2 - pts[..., 1], pts[..., 2], Lz - pts[..., 2]], -1).clamp(min=0)
-    own = torch.nn.functional.one_hot(face, 6).bool() & ~is_part[..., None]
-    occ = torch.where(own, torch.zeros_like(d), torch.exp(-d / 0.22)).sum(-1)
+    # a plane occludes a surface that meets it at an edge, not one parallel to it (a picture's
+    # face, the plane's own points): weight each plane by 1 - |n . its normal|
+    n = srf['normal'].abs()
+    across = 1 - torch.stack([n[..., 0], n[..., 0], n[..., 1], n[..., 1], n[..., 2], n[..., 2]], -1)
+    occ = (torch.exp(-d / 0.22) * across).sum(-1)
     ao = 1 - 0.3 * occ.clamp(max=1.5)
     fp = scene.footprints  # (F, 4) xy min / max of what stands on the floor
     if fp is not None and len(fp):
