@@ -8,7 +8,9 @@ handheld-scan-like loop. Rendering is an exact ray cast against the parts (no ra
 error), so depth is exact up to the PNG's millimetre quantisation.
 
 Everything is a deterministic function of (seed, scene index): generation order, worker count and
-machine do not change a byte. Shadows are not cast (one bounce of direct light only).
+machine do not change a byte. This module is SynthRooms v1 (``--style v1``, the default): shadows
+are not cast (one bounce of direct light only). ``synthrooms_v2`` adds what real rooms vary in
+(``--style v2``) and an out-of-distribution style family (``--style ood``) on the same ray cast.
 
 Frames: the scene is built in a *room frame* (z up, floor at z = 0, room centred on x = y = 0).
 ``aligned`` scenes (ScanNet-like) keep that as the axis-aligned frame and store poses in a random
