@@ -100,10 +100,10 @@ def _exact_lit(scene, light, pts):
 
 
 def test_shadows_agree_with_exact_shadow_rays():
-    rng = v2.scene_rng(3, 4)
+    rs = v2.scene_streams(3, 4)
     style = v2.get_style('v2')
-    scene = v2.build_scene(rng, 'aligned', style)
-    poses, _ = v2.sample_trajectory(rng, scene, 4, style)
+    scene = v2.build_scene(rs, 'aligned', style)
+    poses, _ = v2.sample_trajectory(rs['cameras'], scene, 4, style)
     K = torch.tensor([[60., 0, 39.5], [0, 60, 29.5], [0, 0, 1]], dtype=torch.float64)
     maps, faces = v2.shadow_maps(scene)
     agree = checked = shadowed = found = 0
@@ -135,9 +135,9 @@ def test_cameras_keep_clear_of_every_part_and_vary_their_paths():
     style = v2.get_style('v2')
     kinds = set()
     for index in range(12):
-        rng = v2.scene_rng(21, index)
-        scene = v2.build_scene(rng, 'aligned', style)
-        poses, kind = v2.sample_trajectory(rng, scene, 30, style)
+        rs = v2.scene_streams(21, index)
+        scene = v2.build_scene(rs, 'aligned', style)
+        poses, kind = v2.sample_trajectory(rs['cameras'], scene, 30, style)
         kinds.add(kind)
         eye = poses[:, :3, 3].numpy()
         assert (eye[:, 2] >= 1.0 - 1e-9).all() and (eye[:, 2] <= 1.8 + 1e-9).all()
@@ -189,7 +189,7 @@ def test_create_data_refuses_items_without_v2(tmp_path):
 
 
 def test_ambient_occlusion_darkens_edges_not_faces_parallel_to_a_wall():
-    scene = v2.build_scene(v2.scene_rng(1, 0), 'aligned', v2.get_style('v2'))
+    scene = v2.build_scene(v2.scene_streams(1, 0), 'aligned', v2.get_style('v2'))
     scene.footprints = torch.zeros(0, 4)
     Lx, Ly, Lz = scene.room
     # a part face 3 cm off the -x wall and facing the room; a floor point 3 cm from that wall
@@ -202,3 +202,18 @@ def test_ambient_occlusion_darkens_edges_not_faces_parallel_to_a_wall():
     assert abs(float(ao[1]) - (1 - 0.3 * (math.exp(-0.03 / 0.22) + far))) < 1e-5
     # the face parallel to the wall: only the floor and ceiling planes, 1.3 m and more away
     assert float(ao[0]) > 0.99
+
+
+@pytest.mark.parametrize('item', ['materials', 'light', 'sensor', 'cameras', 'clutter'])
+def test_one_item_leaves_the_other_aspects_as_they_were(item):
+    """Each aspect draws from its own stream: the same room and objects with the item on or off."""
+    def layout(items):
+        scene = v2.build_scene(v2.scene_streams(6, 3), 'aligned', v2.get_style('v2', items))
+        return scene.room.tolist(), [(o['name'], o['center'].tolist(), o['dims'].tolist())
+                                     for o in scene.objects], scene
+    room0, objects0, s0 = layout(())
+    room1, objects1, s1 = layout((item,))
+    assert room0 == room1 and objects0 == objects1 and objects0
+    if item != 'materials':  # the materials of the room and objects too
+        n = 6 + 5 * len(objects0)
+        assert torch.equal(s0.materials.color1[:n], s1.materials.color1[:n])

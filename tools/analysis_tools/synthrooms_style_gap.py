@@ -39,9 +39,13 @@ def _benchmark():
 
 
 def rows():
-    """(row name, style, items or None)."""
+    """(row name, style, items or None). ``v2_none`` is v2's generator with every addition off:
+    v1's distributions drawn from v2's streams, the paired reference of the single-item rows
+    (each aspect has its own stream, so an item changes only its aspect); against v1 it measures
+    how much a fresh draw of 20 rooms moves the figures."""
     from mvsdet.data_tools.synthrooms_v2 import ITEMS
-    return ([('v1', 'v1', None)] + [(f'v2_only_{i}', 'v2', (i,)) for i in ITEMS]
+    return ([('v1', 'v1', None), ('v2_none', 'v2', ())]
+            + [(f'v2_only_{i}', 'v2', (i,)) for i in ITEMS]
             + [('v2', 'v2', None), ('ood', 'ood', None)])
 
 
@@ -78,7 +82,7 @@ def main(argv=None):
     todo = [r for r in rows() if not a.rows or r[0] in a.rows]
     for name, style, items in todo:
         split = f'gap_{name}'
-        options = dict(style=style, style_items=list(items) if items else None, seed=a.seed,
+        options = dict(style=style, style_items=None if items is None else list(items), seed=a.seed,
                        num_scenes=a.num_scenes, views_per_scene=a.views_per_scene,
                        ann_file=f'synthrooms_infos_{split}.pkl')
         info = osp.join(a.data_root, options['ann_file'])
@@ -112,14 +116,17 @@ def main(argv=None):
 def table(out) -> str:
     lines = ['# SynthRooms style gap', '', f'`{out["command"]}` at `{out.get("git_rev")}`', '',
              out['note'] + '.', '',
-             '| release | row | mAP@0.25 | mAP@0.5 | depth RMSE (m) | scene-constant RMSE (m) | x v1 @0.25 |',
-             '| --- | --- | --- | --- | --- | --- | --- |']
+             '| release | row | mAP@0.25 | mAP@0.5 | depth RMSE (m) | scene-constant RMSE (m) '
+             '| @0.25 / v1 | @0.25 / v2_none |',
+             '| --- | --- | --- | --- | --- | --- | --- | --- |']
     for key, r in out['rows'].items():
-        base = out['rows'].get(f'{r["release"]}/v1', {}).get('mAP_0.25')
-        ratio = f'{r["mAP_0.25"] / base:.2f}' if base and r.get('mAP_0.25') is not None else ''
+        def ratio(ref):
+            base = out['rows'].get(f'{r["release"]}/{ref}', {}).get('mAP_0.25')
+            return f'{r["mAP_0.25"] / base:.2f}' if base and r.get('mAP_0.25') is not None else ''
         f = lambda k: '' if r.get(k) is None else f'{r[k]:.3f}'  # noqa: E731
         lines.append(f'| {r["release"]} | {r["row"]} | {f("mAP_0.25")} | {f("mAP_0.50")} | '
-                     f'{f("depth_rmse")} | {f("depth_rmse_scene_constant")} | {ratio} |')
+                     f'{f("depth_rmse")} | {f("depth_rmse_scene_constant")} | {ratio("v1")} | '
+                     f'{ratio("v2_none")} |')
     lines += per_class_table(out)
     return '\n'.join(lines) + '\n'
 

@@ -567,21 +567,26 @@ def _architecture(rng, room, kind):
 WALL_YAW = {0: math.pi / 2, 1: -math.pi / 2, 2: math.pi, 3: 0.0}
 
 
-def build_scene(rng: np.random.Generator, boxes: str, style: Style) -> v1.Scene:
-    """Sample a v2 room, its labelled objects, its clutter and its lights."""
+def build_scene(rs: Dict[str, np.random.Generator], boxes: str, style: Style) -> v1.Scene:
+    """Sample a v2 room, its labelled objects, its clutter and its lights.
+
+    ``rs``: the scene's streams (:func:`scene_streams`). Each aspect draws from its own, so that
+    switching one item changes that aspect and leaves the others' draws as they were.
+    """
+    rng, mrng, srng = rs['layout'], rs['materials'], rs['shapes']
     classes = TAXONOMIES[boxes]
     fam = FAMILIES[style.family]
     record = dict(style=style.name, items=list(style.items))
     Lx, Ly = rng.uniform(3.0, 7.0, size=2)
     Lz = rng.uniform(2.5, 3.0)
     room = np.array([Lx, Ly, Lz])
-    mats = [random_material(rng, k, style) for k in ('wall', 'wall', 'wall', 'wall', 'floor', 'ceiling')]
-    if rng.random() < 0.6:
+    mats = [random_material(mrng, k, style) for k in ('wall', 'wall', 'wall', 'wall', 'floor', 'ceiling')]
+    if mrng.random() < 0.6:
         mats[1] = mats[2] = mats[3] = mats[0]
     parts, placed, objects, footprints = [], [], [], []
-    kind = str(rng.choice(ROOM_KINDS, p=[0.4, 0.35, 0.25])) if style.on('rooms') else 'box'
+    kind = str(rs['rooms'].choice(ROOM_KINDS, p=[0.4, 0.35, 0.25])) if style.on('rooms') else 'box'
     record['room'] = kind
-    for lo, hi in _architecture(rng, room, kind):
+    for lo, hi in _architecture(rs['rooms'], room, kind):
         c, h = (lo + hi) / 2, (hi - lo) / 2
         parts.append((c, h, 0.0, 0, -1))  # the -x wall's material: an L's inner walls match
         placed.append((lo, hi))
@@ -600,9 +605,10 @@ def build_scene(rng: np.random.Generator, boxes: str, style: Style) -> v1.Scene:
         if sum(o['label'] == label for o in objects) >= (6 if name in ('chair', 'stool') else 2):
             continue
         template, mean, placement, mount, _ = SHAPES[name]
-        dims = np.array(mean) * rng.uniform(*jitter, size=3)
+        u = rng.random(4)  # proportions: the same draws whatever range ``shapes`` sets
+        dims = np.array(mean) * (jitter[0] + (jitter[1] - jitter[0]) * u[:3])
         if placement == 'mounted':
-            dims[1] = mean[1] * rng.uniform(0.7, 1.5 if style.on('shapes') else 1.1)
+            dims[1] = mean[1] * ((0.7 + 0.8 * u[3]) if style.on('shapes') else (0.9 + 0.2 * u[3]))
         dims[2] = min(dims[2], Lz - 0.1 - (mount[1] if mount else 0))
         if placement == 'free':
             yaw = rng.uniform(-math.pi, math.pi) if boxes == 'oriented' else rng.integers(0, 4) * math.pi / 2
@@ -634,22 +640,24 @@ def build_scene(rng: np.random.Generator, boxes: str, style: Style) -> v1.Scene:
         if placement == 'free' and np.all(np.abs(center[:2]) < 0.55) and dims[2] > 1.0:
             continue
         fns = template_choices(template, style.family) if style.on('shapes') else (v1.TEMPLATES[template],)
-        fn = fns[int(rng.integers(0, len(fns)))]
+        fn = fns[int(srng.integers(0, len(fns)))]
         used_templates.add(fn.__name__[3:])
         placed.append((lo, hi))
         if z0 < 0.05:
             footprints.append([lo[0], lo[1], hi[0], hi[1]])
         m0 = len(mats)
-        mats += [random_material(rng, 'object', style) for _ in range(5)]
+        mats += [random_material(mrng, 'object', style) for _ in range(5)]
         c, s = math.cos(yaw), math.sin(yaw)
-        for (pc, ph, slot) in fn(dims, rng):
+        for (pc, ph, slot) in fn(dims, srng):
             pcw = np.array([c * pc[0] - s * pc[1], s * pc[0] + c * pc[1], pc[2]]) + center
             parts.append((pcw, ph, yaw, m0 + min(slot, 4), len(objects)))
         objects.append(dict(name=name, label=label, center=center + np.array([0, 0, dims[2] / 2]),
                             dims=dims, yaw=yaw, top=float(z0 + dims[2]), lo=lo, hi=hi))
     record['templates'] = sorted(used_templates)
-    record['clutter'] = _place_clutter(rng, style, boxes, room, objects, placed, arch, parts,
-                                       footprints, mats) if style.on('clutter') else []
+    record['clutter'] = _place_clutter(rs['clutter'], rs['clutter_materials'], style, boxes, room,
+                                       objects, placed, arch, parts, footprints,
+                                       mats) if style.on('clutter') else []
+    rng = rs['light']
     if style.on('light'):
         setting = str(rng.choice(fam['lights']))
         pos, col, ambient = _lights(rng, room, setting)
@@ -680,16 +688,17 @@ def build_scene(rng: np.random.Generator, boxes: str, style: Style) -> v1.Scene:
                     footprints=f32(footprints).reshape(-1, 4), blocks=placed, record=record)
 
 
-def _place_clutter(rng, style, boxes, room, objects, placed, arch, parts, footprints, mats):
-    """Add unlabelled clutter parts (instance -1). Returns the kinds placed."""
+def _place_clutter(rng, mrng, style, boxes, room, objects, placed, arch, parts, footprints, mats):
+    """Add unlabelled clutter parts (instance -1); ``rng`` places them, ``mrng`` draws their
+    materials. Returns the kinds placed."""
     kinds = [k for k in FAMILIES[style.family]['clutter'] if k not in NOT_CLUTTER_FOR.get(boxes, ())]
     Lx, Ly, Lz = room
     placed_kinds = set()
     m0 = len(mats)
-    mats += [random_material(rng, 'object', style) for _ in range(5)]
-    leaf = list(random_material(rng, 'object', style))
-    leaf[1] = _hsv(rng.uniform(0.22, 0.4), rng.uniform(0.4, 0.8), rng.uniform(0.25, 0.6))
-    leaf[2] = np.clip(leaf[1] * rng.uniform(0.4, 0.8), 0.02, 1)
+    mats += [random_material(mrng, 'object', style) for _ in range(5)]
+    leaf = list(random_material(mrng, 'object', style))
+    leaf[1] = _hsv(mrng.uniform(0.22, 0.4), mrng.uniform(0.4, 0.8), mrng.uniform(0.25, 0.6))
+    leaf[2] = np.clip(leaf[1] * mrng.uniform(0.4, 0.8), 0.02, 1)
     mats.append(tuple(leaf))
 
     def add(local, center, yaw):
@@ -883,32 +892,42 @@ def frame_rng(seed: int, index: int, frame: int) -> np.random.Generator:
     return np.random.default_rng([int(seed), int(index), int(frame), 0x5E45])
 
 
-def scene_rng(seed: int, index: int) -> np.random.Generator:
-    return np.random.default_rng([int(seed), int(index), 0x5EED, 2])
+STREAMS = ('layout', 'materials', 'shapes', 'rooms', 'clutter', 'clutter_materials', 'light',
+           'cameras', 'sensor', 'annotation')
+
+
+def scene_streams(seed: int, index: int) -> Dict[str, np.random.Generator]:
+    """The scene's own random streams, one per aspect: independent of generation order and
+    worker count, and of which v2 items are on."""
+    return {k: np.random.default_rng([int(seed), int(index), 0x5EED, 2, i])
+            for i, k in enumerate(STREAMS)}
 
 
 def generate(seed: int, index: int, n_views: int, boxes: str, image_size, frames, style: Style):
-    """v2's part of :func:`synthrooms.generate_scene`: the scene, cameras and rendered frames."""
+    """v2's part of :func:`synthrooms.generate_scene`: the scene, cameras and rendered frames, and
+    the stream that draws the annotation frame."""
     H, W = image_size
-    rng = scene_rng(seed, index)
-    scene = build_scene(rng, boxes, style)
-    cam2room, path = sample_trajectory(rng, scene, n_views, style)
+    rs = scene_streams(seed, index)
+    scene = build_scene(rs, boxes, style)
+    crng = rs['cameras']
+    cam2room, path = sample_trajectory(crng, scene, n_views, style)
     scene.record['camera'] = path
-    f = rng.uniform(0.8, 1.0) * W if style.on('cameras') else rng.uniform(0.85, 0.95) * W
-    K = torch.tensor([[f, 0, (W - 1) / 2 + rng.uniform(-2, 2)],
-                      [0, f, (H - 1) / 2 + rng.uniform(-2, 2)], [0, 0, 1]], dtype=torch.float64)
-    ph = rng.uniform(0, 2 * math.pi, 2)
+    f = crng.uniform(0.8, 1.0) * W if style.on('cameras') else crng.uniform(0.85, 0.95) * W
+    K = torch.tensor([[f, 0, (W - 1) / 2 + crng.uniform(-2, 2)],
+                      [0, f, (H - 1) / 2 + crng.uniform(-2, 2)], [0, 0, 1]], dtype=torch.float64)
+    lrng = rs['light']
+    ph = lrng.uniform(0, 2 * math.pi, 2)
     if style.on('light'):  # a per-scene exposure and a drift of two periods
         e = np.linspace(0, 1, n_views)
-        exposure = rng.uniform(0.8, 1.25) * (1 + rng.uniform(0.03, 0.12) * np.sin(e * rng.uniform(2, 5) + ph[0])
-                                             + rng.uniform(0.0, 0.06) * np.sin(e * rng.uniform(10, 25) + ph[1]))
+        exposure = lrng.uniform(0.8, 1.25) * (1 + lrng.uniform(0.03, 0.12) * np.sin(e * lrng.uniform(2, 5) + ph[0])
+                                              + lrng.uniform(0.0, 0.06) * np.sin(e * lrng.uniform(10, 25) + ph[1]))
     else:
-        exposure = 1 + 0.08 * np.sin(np.linspace(0, rng.uniform(2, 5), n_views) + ph[0])
-    sensor = sensor_params(rng) if style.on('sensor') else None
+        exposure = 1 + 0.08 * np.sin(np.linspace(0, lrng.uniform(2, 5), n_views) + ph[0])
+    sensor = sensor_params(rs['sensor']) if style.on('sensor') else None
     scene.record['jpeg_quality'] = sensor['jpeg_quality'] if sensor else 92
     shadows = shadow_maps(scene) if style.on('light') else None
     frames = range(n_views) if frames is None else [int(v) for v in frames]
     out = [render_view(scene, K, cam2room[v], H, W, float(exposure[v]), style, sensor,
                        frame_rng(seed, index, v), shadows) for v in frames]
     rgb, depth, inst = (np.stack(x) for x in zip(*out))
-    return scene, K, cam2room[list(frames)], rgb, depth, inst, rng
+    return scene, K, cam2room[list(frames)], rgb, depth, inst, rs['annotation']
