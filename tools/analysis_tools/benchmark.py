@@ -24,6 +24,11 @@ interrupted one from its last checkpoint, ending with the weights of an uninterr
 ``--seeds`` trains each run once per seed and reports means, ``<metric>_std`` and the per-seed
 figures.
 
+``--style v2`` runs on a SynthRooms v2 data root (its missing train and val splits are generated
+with v2's seeds; a root or suite JSON of the other style is refused). ``--jobs 2`` trains two
+runs side by side, each with half the cores (more throughput on a 2-core CPU); their rows carry
+``side_by_side``, because their speed figures were measured beside another run.
+
 ``--cfg-options KEY=VALUE ...`` adds settings to every run of the suite, after the run's own
 options (e.g. ``model.channels_last_3d=True`` to train the suite with a lever on); each row
 records them among its options. Write such a suite to its own ``--out-dir``: ``--resume``
@@ -479,6 +484,11 @@ def main(argv=None):
                    help='the SynthRooms style of --data-root: missing default splits are '
                         'generated in it (v1: train seed 1, val seed 2; v2: seeds 101, 102), and '
                         'a data root or suite JSON of the other style is refused')
+    p.add_argument('--jobs', type=int, default=1,
+                   help='train this many runs side by side, each with its share of the cores '
+                        '(two 1-thread runs gave 1.23x the throughput of one 2-thread run: '
+                        'results/profile_threads_cpu.json); their rows gain side_by_side, as '
+                        'their speed figures were measured beside each other')
     p.add_argument('--run-one', help=argparse.SUPPRESS)
     a = p.parse_args(argv)
     if a.run_one:  # child process: one run, JSON on the last line of stdout
@@ -547,39 +557,67 @@ def _train_suite(a, argv, iters):
     seeds = a.seeds = a.seeds or [a.seed]
     if len(set(seeds)) != len(seeds):
         raise SystemExit(f'[benchmark] --seeds: each seed once, got {seeds}')
+    # which name trains each distinct (config, options); the other names are aliases of it
+    owner, tasks, per_seed = dict(done), [], {}
     for i, (name, config, options) in enumerate(runs):
         key = keys[name]
-        if key in done and done[key] == name and _seeds_done(results[name]) >= set(seeds):
+        if key in owner and owner[key] != name:
             continue
-        if key in done and done[key] != name:
-            results[name] = dict(results[done[key]], name=name, same_run_as=done[key])
-            print(f'[benchmark] {i + 1}/{len(runs)} {name}: same run as {done[key]}', flush=True)
-            continue
-        per_seed = [r for r in (results[name].get('seeds', [results[name]]) if name in results
-                                else []) if r.get('seed') in seeds]
-        for seed in seeds:
-            if seed in {r['seed'] for r in per_seed}:
-                continue
-            print(f'[benchmark] {i + 1}/{len(runs)} {name} (seed {seed}): {config} '
-                  f'{options or ""} ({iters} iterations; {time.time() - t0:.0f}s elapsed)',
-                  flush=True)
-            wd = osp.join(a.work_dir, name) if len(seeds) == 1 else \
-                osp.join(a.work_dir, name, f'seed{seed}')
-            cmd = [sys.executable, osp.abspath(__file__), '--run-one',
-                   json.dumps([name, config, options]), '--iters', str(iters), '--data-root',
-                   a.data_root, '--work-dir', wd, '--seed', str(seed),
-                   '--val-every', str(a.val_every)] + (['--resume'] if a.resume else [])
-            proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
-            lines = [ln for ln in proc.stdout.splitlines() if ln.startswith('BENCHMARK_RESULT ')]
-            if proc.returncode != 0 or not lines:
-                sys.stderr.write(proc.stdout[-4000:] + proc.stderr[-4000:])
-                raise SystemExit(f'[benchmark] run {name} (seed {seed}) failed '
-                                 f'(exit {proc.returncode})')
-            per_seed.append(dict(json.loads(lines[-1][len('BENCHMARK_RESULT '):]), seed=seed,
-                                 command=_command(argv)))
-            results[name] = per_seed[0] if len(seeds) == 1 else _over_seeds(per_seed)
-            _write(stem, a, argv, results, iters, t0, partial=True, kept=kept)
-        done[key] = name
+        owner[key] = name
+        per_seed[name] = [r for r in (results[name].get('seeds', [results[name]])
+                                      if name in results else []) if r.get('seed') in seeds]
+        have = {r['seed'] for r in per_seed[name]}
+        tasks += [(i, name, config, options, seed) for seed in seeds if seed not in have]
+    jobs = max(1, a.jobs)
+    # side by side, each run gets its share of the cores (one process per core measured faster)
+    env = None if jobs == 1 else dict(os.environ, OMP_NUM_THREADS=str(max(1, (os.cpu_count() or 1) // jobs)))
+
+    def train(task):
+        i, name, config, options, seed = task
+        print(f'[benchmark] {i + 1}/{len(runs)} {name} (seed {seed}): {config} '
+              f'{options or ""} ({iters} iterations; {time.time() - t0:.0f}s elapsed)', flush=True)
+        wd = osp.join(a.work_dir, name) if len(seeds) == 1 else osp.join(a.work_dir, name, f'seed{seed}')
+        cmd = [sys.executable, osp.abspath(__file__), '--run-one',
+               json.dumps([name, config, options]), '--iters', str(iters), '--data-root',
+               a.data_root, '--work-dir', wd, '--seed', str(seed),
+               '--val-every', str(a.val_every)] + (['--resume'] if a.resume else [])
+        return subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, env=env)
+
+    from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
+    failed = None
+    with ThreadPoolExecutor(jobs) as pool:
+        queue, running = list(tasks), {}
+        while queue or running:
+            while queue and len(running) < jobs and failed is None:
+                task = queue.pop(0)
+                running[pool.submit(train, task)] = task
+            if not running:
+                break
+            finished, _ = wait(running, return_when=FIRST_COMPLETED)
+            for fut in finished:
+                _, name, _, _, seed = running.pop(fut)
+                proc = fut.result()
+                lines = [ln for ln in proc.stdout.splitlines() if ln.startswith('BENCHMARK_RESULT ')]
+                if proc.returncode != 0 or not lines:
+                    sys.stderr.write(proc.stdout[-4000:] + proc.stderr[-4000:])
+                    failed = failed or f'[benchmark] run {name} (seed {seed}) failed (exit {proc.returncode})'
+                    continue
+                r = dict(json.loads(lines[-1][len('BENCHMARK_RESULT '):]), seed=seed,
+                         command=_command(argv))
+                if jobs > 1:  # its speed figures were measured beside other runs
+                    r['side_by_side'] = jobs
+                per_seed[name].append(r)
+                per_seed[name].sort(key=lambda x: x['seed'])
+                results[name] = per_seed[name][0] if len(seeds) == 1 else _over_seeds(per_seed[name])
+                _write(stem, a, argv, results, iters, t0, partial=True, kept=kept)
+    if failed:
+        raise SystemExit(failed)
+    for name, config, options in runs:
+        key = keys[name]
+        if owner[key] != name and owner[key] in results:
+            results[name] = dict(results[owner[key]], name=name, same_run_as=owner[key])
+            print(f'[benchmark] {name}: same run as {owner[key]}', flush=True)
+    done.update({k: n for k, n in owner.items() if n in results})
     if not a.only or a.resume:  # the aliases of runs trained under another name
         for name, key in keys.items():
             if name not in results and key in done:

@@ -485,3 +485,49 @@ def test_style_guards_the_data_root_and_the_resumed_suite(tmp_path):
     with pytest.raises(SystemExit, match='holds SynthRooms v1 runs, this call gives --style v2'):
         bench.main(['--suite', 'main', '--data-root', root, '--out-dir', str(out), '--resume',
                     '--style', 'v2'])
+
+
+def test_jobs_train_side_by_side_with_a_share_of_the_cores(tmp_path, monkeypatch):
+    """--jobs 2: two child runs at once, each told to use half the cores; the figures are the
+    ones --jobs 1 gives, plus side_by_side on each seed."""
+    import threading
+    import types
+    benchmark = load_tool('analysis_tools/benchmark.py')
+    lock, state = threading.Lock(), dict(now=0, peak=0, threads=set())
+
+    def fake_run(cmd, env=None, **kw):
+        with lock:
+            state['now'] += 1
+            state['peak'] = max(state['peak'], state['now'])
+            state['threads'].add(None if env is None else env.get('OMP_NUM_THREADS'))
+        import time
+        time.sleep(0.3)
+        with lock:
+            state['now'] -= 1
+        seed = int(cmd[cmd.index('--seed') + 1])
+        name, _, options = json.loads(cmd[cmd.index('--run-one') + 1])
+        r = dict(name=name, options=options, iters=1, params=10, train_s_per_iter=1.0,
+                 git_rev='r', **{'mAP_0.25': 0.1 * seed + (0.5 if name == 'nerfdet' else 0)})
+        return types.SimpleNamespace(returncode=0, stdout='BENCHMARK_RESULT ' + json.dumps(r),
+                                     stderr='')
+    monkeypatch.setattr(benchmark.subprocess, 'run', fake_run)
+    monkeypatch.setattr(benchmark, '_ensure_data', lambda *a: None)
+    monkeypatch.setattr(benchmark, 'git_revision', lambda: 'test')
+    outs = {}
+    for jobs in (1, 2):
+        state.update(now=0, peak=0, threads=set())
+        out = tmp_path / f'j{jobs}'
+        benchmark.main(['--suite', 'main', '--iters', '1', '--out-dir', str(out), '--work-dir',
+                        str(tmp_path / 'w'), '--only', 'imvoxelnet', 'nerfdet', '--seeds', '0', '1',
+                        '--jobs', str(jobs)])
+        outs[jobs] = json.loads((out / 'synthrooms_main.json').read_text())['methods']
+        assert state['peak'] == jobs
+        assert state['threads'] == ({None} if jobs == 1 else {str(max(1, (os.cpu_count() or 1) // 2))})
+    for name in ('imvoxelnet', 'nerfdet'):
+        one, two = outs[1][name], outs[2][name]
+        assert [s['seed'] for s in two['seeds']] == [0, 1]
+        assert two['side_by_side'] == 2 and all(s['side_by_side'] == 2 for s in two['seeds'])
+        assert 'side_by_side' not in one and not any('side_by_side' in s for s in one['seeds'])
+        strip = lambda m: {k: v for k, v in m.items() if k not in ('seeds', 'side_by_side')}  # noqa: E731
+        assert strip(one) == strip(two) and one['mAP_0.25'] == pytest.approx(
+            0.05 + (0.5 if name == 'nerfdet' else 0))
