@@ -10,13 +10,12 @@ whether the drop is in the depth or after it.
         [--out results/synthrooms_style_gap.json]
 
 Rows already in ``--out`` with the same options are kept (the run resumes); splits already on
-disk are reused.
+disk are reused. It times nothing (generation speed: ``benchmark_generation.py``).
 """
 import argparse
 import json
 import os.path as osp
 import sys
-import time
 
 ROOT = osp.dirname(osp.dirname(osp.dirname(osp.abspath(__file__))))
 
@@ -86,24 +85,18 @@ def main(argv=None):
                        num_scenes=a.num_scenes, views_per_scene=a.views_per_scene,
                        ann_file=f'synthrooms_infos_{split}.pkl')
         info = osp.join(a.data_root, options['ann_file'])
-        t0 = time.time()
         if not osp.exists(info):
             create_split(a.data_root, split, a.num_scenes, a.views_per_scene, a.seed,
                          style=style, items=items)
-            gen_s = time.time() - t0
-        else:
-            gen_s = None
         for rel in a.releases:
             key = f'{rel}/{name}'
             if out['rows'].get(key, {}).get('options') == options:
                 continue
             config, ckpt = RELEASES[rel]
-            t1 = time.time()
             m = score_test(config, {}, a.data_root, osp.join(ROOT, ckpt), options['ann_file'],
                            osp.join(a.data_root, 'work', key.replace('/', '_')), per_class=True)
             out['rows'][key] = dict(release=rel, row=name, options=options, checkpoint=ckpt,
-                                    config=config, generate_s=gen_s, test_s=round(time.time() - t1, 1),
-                                    **m)
+                                    config=config, **m)
             out['git_rev'] = git_revision()
             atomic_write_bytes(a.out, (json.dumps(out, indent=1) + '\n').encode())
             print(f'[style-gap] {key}: mAP@0.25 {m.get("mAP_0.25")}, mAP@0.5 {m.get("mAP_0.50")}, '

@@ -297,7 +297,8 @@ def _t_window_tall(d, rng):
     tz = 0.72 * Z
     return [_part(-X, X, -Y, Y, 0, 0.05, 3),
             _part(-X, X, -0.5 * Y, Y, Z - f, Z, 0), _part(-X, -X + f, -0.5 * Y, Y, 0.05, Z, 0),
-            _part(X - f, X, -0.5 * Y, Y, 0.05, Z, 0), _part(-X + f, X - f, -0.3 * Y, Y, tz - 0.03, tz + 0.03, 0),
+            _part(X - f, X, -0.5 * Y, Y, 0.05, Z, 0),
+            _part(-X + f, X - f, -0.3 * Y, Y, tz - 0.03, tz + 0.03, 0),
             _part(-X + f, X - f, Y - 0.02, Y, 0.05, Z - f, 1)]
 
 

@@ -23,7 +23,7 @@ shared. v1's world-axis randomisation (a random raw frame with ``axis_align_matr
 """
 import math
 from dataclasses import dataclass
-from typing import Dict, List, Optional, Sequence, Tuple
+from typing import Dict, Optional, Sequence, Tuple
 
 import cv2
 import numpy as np
@@ -501,7 +501,8 @@ def _c_crate(rng):
     for i in range(int(rng.integers(1, 4))):
         s = rng.uniform(0.25, 0.55, 3) * [1, 1, 0.7]
         o = rng.uniform(-0.03, 0.03, 2)
-        parts.append(_P(o[0] - s[0] / 2, o[0] + s[0] / 2, o[1] - s[1] / 2, o[1] + s[1] / 2, z, z + s[2], i % 3))
+        parts.append(_P(o[0] - s[0] / 2, o[0] + s[0] / 2, o[1] - s[1] / 2, o[1] + s[1] / 2,
+                        z, z + s[2], i % 3))
         z += s[2]
     return parts, 'floor'
 
@@ -919,8 +920,10 @@ def generate(seed: int, index: int, n_views: int, boxes: str, image_size, frames
     ph = lrng.uniform(0, 2 * math.pi, 2)
     if style.on('light'):  # a per-scene exposure and a drift of two periods
         e = np.linspace(0, 1, n_views)
-        exposure = lrng.uniform(0.8, 1.25) * (1 + lrng.uniform(0.03, 0.12) * np.sin(e * lrng.uniform(2, 5) + ph[0])
-                                              + lrng.uniform(0.0, 0.06) * np.sin(e * lrng.uniform(10, 25) + ph[1]))
+        base, slow = lrng.uniform(0.8, 1.25), lrng.uniform(0.03, 0.12)  # (the draws' order)
+        slow_f, fast = lrng.uniform(2, 5), lrng.uniform(0.0, 0.06)
+        fast_f = lrng.uniform(10, 25)
+        exposure = base * (1 + slow * np.sin(e * slow_f + ph[0]) + fast * np.sin(e * fast_f + ph[1]))
     else:
         exposure = 1 + 0.08 * np.sin(np.linspace(0, lrng.uniform(2, 5), n_views) + ph[0])
     sensor = sensor_params(rs['sensor']) if style.on('sensor') else None
