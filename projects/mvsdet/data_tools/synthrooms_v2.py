@@ -773,6 +773,8 @@ def _place_clutter(rng, mrng, style, boxes, room, objects, placed, arch, parts, 
                     continue
             elif any(v1._rect_overlap((lo, hi), b) for b in placed):
                 continue
+            if where == 'floor' and hi[2] > 1.0 and np.all(np.abs(center[:2]) < room[:2] / 2 - 1.2):
+                continue  # tall things keep to the walls, as tall furniture does: cameras pass
             add(local, center, yaw)
             if where != 'rug':
                 placed.append((lo, hi))
