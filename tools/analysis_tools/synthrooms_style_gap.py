@@ -37,6 +37,12 @@ def _benchmark():
     return module
 
 
+def _volume_origin_index(config):
+    from mmengine.config import Config
+    pipeline = Config.fromfile(osp.join(ROOT, config)).test_dataloader.dataset.pipeline
+    return next(i for i, t in enumerate(pipeline) if t['type'] == 'VolumeOrigin')
+
+
 def rows():
     """(row name, style, items or None). ``v2_none`` is v2's generator with every addition off:
     v1's distributions drawn from v2's streams, the paired reference of the single-item rows
@@ -57,6 +63,9 @@ def main(argv=None):
     p.add_argument('--data-root', default=osp.join(ROOT, 'data', 'synthrooms_gap'))
     p.add_argument('--out', default=osp.join(ROOT, 'results', 'synthrooms_style_gap.json'))
     p.add_argument('--rows', nargs='+', help='only these rows (default: all)')
+    p.add_argument('--origin', choices=['cameras', 'views'], default='cameras',
+                   help="the test pipeline's VolumeOrigin centre (the releases' configs: cameras); "
+                        'views rows are keyed <release>@views/<row>')
     p.add_argument('--table-only', action='store_true',
                    help='run nothing: write the Markdown of --out from its JSON')
     a = p.parse_args(argv)
@@ -89,14 +98,18 @@ def main(argv=None):
             create_split(a.data_root, split, a.num_scenes, a.views_per_scene, a.seed,
                          style=style, items=items)
         for rel in a.releases:
-            key = f'{rel}/{name}'
-            if out['rows'].get(key, {}).get('options') == options:
-                continue
             config, ckpt = RELEASES[rel]
-            m = score_test(config, {}, a.data_root, osp.join(ROOT, ckpt), options['ann_file'],
-                           osp.join(a.data_root, 'work', key.replace('/', '_')), per_class=True)
-            out['rows'][key] = dict(release=rel, row=name, options=options, checkpoint=ckpt,
-                                    config=config, **m)
+            tag = rel if a.origin == 'cameras' else f'{rel}@{a.origin}'
+            key = f'{tag}/{name}'
+            test_options = {} if a.origin == 'cameras' else {
+                f'test_dataloader.dataset.pipeline.{_volume_origin_index(config)}.center': a.origin}
+            if out['rows'].get(key, {}).get('options') == dict(options, **test_options):
+                continue
+            m = score_test(config, test_options, a.data_root, osp.join(ROOT, ckpt),
+                           options['ann_file'], osp.join(a.data_root, 'work', key.replace('/', '_')),
+                           per_class=True)
+            out['rows'][key] = dict(release=tag, row=name, options=dict(options, **test_options),
+                                    checkpoint=ckpt, config=config, **m)
             out['git_rev'] = git_revision()
             atomic_write_bytes(a.out, (json.dumps(out, indent=1) + '\n').encode())
             print(f'[style-gap] {key}: mAP@0.25 {m.get("mAP_0.25")}, mAP@0.5 {m.get("mAP_0.50")}, '
