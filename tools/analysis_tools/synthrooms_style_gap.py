@@ -83,8 +83,11 @@ def main(argv=None):
         with open(a.out) as f:
             out = json.load(f)
     out.setdefault('rows', {})
-    out.update(command='python ' + ' '.join([osp.relpath(osp.abspath(sys.argv[0]), ROOT)] + sys.argv[1:]),
-               note='released checkpoints (trained on v1) scored with tools/test.py on splits '
+    command = 'python ' + ' '.join([osp.relpath(osp.abspath(sys.argv[0]), ROOT)] + sys.argv[1:])
+    # every invocation that added rows (each row also keeps its own tools/test.py command)
+    out['commands'] = list(dict.fromkeys(out.get('commands', []) + [command]))
+    out.pop('command', None)
+    out.update(note='released checkpoints (trained on v1) scored with tools/test.py on splits '
                     'of one seed, one style each; v2_only_<item> turns on that v2 addition '
                     'alone, the others as in v1')
     todo = [r for r in rows() if not a.rows or r[0] in a.rows]
@@ -120,7 +123,8 @@ def main(argv=None):
 
 
 def table(out) -> str:
-    lines = ['# SynthRooms style gap', '', f'`{out["command"]}` at `{out.get("git_rev")}`', '',
+    lines = ['# SynthRooms style gap', '', *[f'`{c}`' for c in out['commands']], '',
+             f'at `{out.get("git_rev")}`', '',
              out['note'] + '.', '',
              '| release | row | mAP@0.25 | mAP@0.5 | depth RMSE (m) | scene-constant RMSE (m) '
              '| @0.25 / v1 | @0.25 / v2_none |',

@@ -17,7 +17,7 @@ def test_tables_read_their_figures_from_the_rows():
     row = lambda name, m, chair: dict(release='mvsdet', row=name, **{  # noqa: E731
         'mAP_0.25': m, 'mAP_0.50': m / 2, 'depth_rmse': 0.5, 'depth_rmse_scene_constant': 0.8,
         'chair_AP_0.25': chair, 'door_AP_0.25': 0.5})
-    out = dict(command='python x', git_rev='abc', note='n', rows={
+    out = dict(commands=['python x'], git_rev='abc', note='n', rows={
         'mvsdet/v1': row('v1', 0.6, 0.9), 'mvsdet/v2_none': row('v2_none', 0.5, 0.9),
         'mvsdet/v2': row('v2', 0.45, 0.6),
         'mvsdet/ood': row('ood', 0.3, 0.2)})
