@@ -28,6 +28,8 @@ figures.
 with v2's seeds; a root or suite JSON of the other style is refused). ``--jobs 2`` trains two
 runs side by side, each with half the cores (more throughput on a 2-core CPU); their rows carry
 ``side_by_side``, because their speed figures were measured beside another run.
+``--volume-center views`` centres every run's voxel volume on what its cameras look at
+(``VolumeOrigin(center='views')``), as options recorded in each row.
 
 ``--cfg-options KEY=VALUE ...`` adds settings to every run of the suite, after the run's own
 options (e.g. ``model.channels_last_3d=True`` to train the suite with a lever on); each row
@@ -366,6 +368,26 @@ DEFAULT_SPLITS = {'v1': (('train', 200, 1), ('val', 50, 2)),
                   'v2': (('train', 200, 101), ('val', 50, 102))}
 
 
+def volume_center_options(config, center):
+    """The run options that set every loader's ``VolumeOrigin.center`` of ``config`` (none for
+    'cameras', the configs' own): ``{'<loader>.dataset.pipeline.<i>.center': center}``."""
+    if center == 'cameras':
+        return {}
+    from mmengine.config import Config
+    cfg = Config.fromfile(osp.join(ROOT, config))
+    out = {}
+    for loader in ('train_dataloader', 'val_dataloader', 'test_dataloader'):
+        ds, path = cfg[loader].dataset, f'{loader}.dataset'
+        while 'pipeline' not in ds and 'dataset' in ds:  # dataset wrappers
+            ds, path = ds.dataset, path + '.dataset'
+        idx = [i for i, t in enumerate(ds.pipeline) if t['type'] == 'VolumeOrigin']
+        if len(idx) != 1:
+            raise SystemExit(f'[benchmark] --volume-center: {config} {loader} has {len(idx)} '
+                             'VolumeOrigin transforms, expected one')
+        out[f'{path}.pipeline.{idx[0]}.center'] = center
+    return out
+
+
 def _ensure_data(data_root, quick, style='v1'):
     """Generate the style's missing default splits; refuse splits of another style."""
     import pickle
@@ -484,6 +506,9 @@ def main(argv=None):
                    help='the SynthRooms style of --data-root: missing default splits are '
                         'generated in it (v1: train seed 1, val seed 2; v2: seeds 101, 102), and '
                         'a data root or suite JSON of the other style is refused')
+    p.add_argument('--volume-center', choices=['cameras', 'views'], default='cameras',
+                   help="VolumeOrigin's centre in every run (views: what the cameras look at, "
+                        'for scans made from one side of a room); recorded in each row\'s options')
     p.add_argument('--jobs', type=int, default=1,
                    help='train this many runs side by side, each with its share of the cores '
                         '(two 1-thread runs gave 1.23x the throughput of one 2-thread run: '
@@ -521,7 +546,8 @@ def main(argv=None):
 def _train_suite(a, argv, iters):
     """Train (or resume) the suite's runs and write its JSON and Markdown."""
     _ensure_data(a.data_root, a.quick, a.style)
-    suite = [(name, config, {**options, **(a.cfg_options or {})})
+    suite = [(name, config, {**options, **(a.cfg_options or {}),
+                             **volume_center_options(config, a.volume_center)})
              for name, config, options in SUITES[a.suite]]
     by_name = {r[0]: r for r in suite}
     unknown = [n for n in a.only or () if n not in by_name]

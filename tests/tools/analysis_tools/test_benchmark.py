@@ -531,3 +531,20 @@ def test_jobs_train_side_by_side_with_a_share_of_the_cores(tmp_path, monkeypatch
         strip = lambda m: {k: v for k, v in m.items() if k not in ('seeds', 'side_by_side')}  # noqa: E731
         assert strip(one) == strip(two) and one['mAP_0.25'] == pytest.approx(
             0.05 + (0.5 if name == 'nerfdet' else 0))
+
+
+def test_volume_center_options_reach_every_loader():
+    """--volume-center views: one recorded option per loader, which merged into the config
+    sets exactly the VolumeOrigin transforms' centre (the aug config has more transforms)."""
+    from mmengine.config import Config
+    benchmark = load_tool('analysis_tools/benchmark.py')
+    assert benchmark.volume_center_options('configs/mvsdet/mvsdet_tiny_synthrooms.py', 'cameras') == {}
+    for config in ('configs/mvsdet/mvsdet_tiny_synthrooms.py', 'configs/mvsdet/mvsdet_tiny_synthrooms_aug.py',
+                   'configs/imvoxelnet/imvoxelnet_tiny_synthrooms.py'):
+        opts = benchmark.volume_center_options(config, 'views')
+        assert len(opts) == 3 and set(opts.values()) == {'views'}
+        cfg = Config.fromfile(osp.join(ROOT, config))
+        cfg.merge_from_dict(opts)
+        for loader in ('train_dataloader', 'val_dataloader', 'test_dataloader'):
+            ts = [t for t in cfg[loader].dataset.pipeline if t['type'] == 'VolumeOrigin']
+            assert [t.get('center') for t in ts] == ['views']
