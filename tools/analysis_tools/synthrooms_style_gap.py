@@ -129,7 +129,11 @@ def table(out) -> str:
              '| release | row | mAP@0.25 | mAP@0.5 | depth RMSE (m) | scene-constant RMSE (m) '
              '| @0.25 / v1 | @0.25 / v2_none |',
              '| --- | --- | --- | --- | --- | --- | --- | --- |']
-    for key, r in out['rows'].items():
+    order = {name: i for i, (name, _, _) in enumerate(rows())}
+    releases = list(dict.fromkeys(r['release'] for r in out['rows'].values()))
+    ranked = sorted(out['rows'].values(), key=lambda r: (releases.index(r['release']),
+                                                         order.get(r['row'], len(order))))
+    for r in ranked:
         def ratio(ref):
             base = out['rows'].get(f'{r["release"]}/{ref}', {}).get('mAP_0.25')
             return f'{r["mAP_0.25"] / base:.2f}' if base and r.get('mAP_0.25') is not None else ''
