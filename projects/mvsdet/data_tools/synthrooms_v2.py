@@ -97,17 +97,12 @@ def get_style(name: str, items: Optional[Sequence[str]] = None) -> Optional[Styl
 
 
 @dataclass
-class Materials2:
-    """v2 material parameters, stacked over materials Q and gathered per pixel at shading."""
-    family: torch.Tensor  # (Q,) long index into TEXTURES
-    color1: torch.Tensor  # (Q, 3)
-    color2: torch.Tensor  # (Q, 3)
-    freq: torch.Tensor  # (Q,) features per metre
-    contrast: torch.Tensor  # (Q,)
-    lattice: torch.Tensor  # (Q, L, L) value-noise lattice
-    angle: torch.Tensor  # (Q,) rotation of the texture in its surface
-    spec: torch.Tensor  # (Q,) highlight strength
-    shininess: torch.Tensor  # (Q,) Blinn-Phong exponent
+class Materials2(v1.Materials):
+    """v1's material parameters (``pattern`` indexes ``TEXTURES``) and v2's highlight and
+    texture orientation, stacked over materials Q."""
+    angle: torch.Tensor = None  # (Q,) rotation of the texture in its surface
+    spec: torch.Tensor = None  # (Q,) highlight strength
+    shininess: torch.Tensor = None  # (Q,) Blinn-Phong exponent
 
 
 def _hsv(h, s, v):
@@ -243,7 +238,7 @@ def shade_albedo2(m: Materials2, mat: torch.Tensor, u: torch.Tensor, v: torch.Te
     ca, sa = torch.cos(a), torch.sin(a)
     f = m.freq[mat]
     us, vs = (ca * u - sa * v) * f, (sa * u + ca * v) * f
-    fam = m.family[mat]
+    fam = m.pattern[mat]
     t = torch.zeros_like(u)
     for k in torch.unique(fam).tolist():
         idx = (fam == k).nonzero()[:, 0]
