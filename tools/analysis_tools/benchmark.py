@@ -600,8 +600,10 @@ def _train_suite(a, argv, iters):
 
     def train(task):
         i, name, config, options, seed = task
-        print(f'[benchmark] {i + 1}/{len(runs)} {name} (seed {seed}): {config} '
-              f'{options or ""} ({iters} iterations; {time.time() - t0:.0f}s elapsed)', flush=True)
+        # one write per line: runs side by side print from their own threads
+        sys.stdout.write(f'[benchmark] {i + 1}/{len(runs)} {name} (seed {seed}): {config} '
+                         f'{options or ""} ({iters} iterations; {time.time() - t0:.0f}s elapsed)\n')
+        sys.stdout.flush()
         wd = osp.join(a.work_dir, name) if len(seeds) == 1 else osp.join(a.work_dir, name, f'seed{seed}')
         cmd = [sys.executable, osp.abspath(__file__), '--run-one',
                json.dumps([name, config, options]), '--iters', str(iters), '--data-root',
