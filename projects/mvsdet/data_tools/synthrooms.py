@@ -317,10 +317,11 @@ def _random_material(rng, kind):
     return PATTERNS.index(pattern), c1, c2, freq, contrast, lattice
 
 
-def _stack_materials(mats) -> Materials:
-    p, c1, c2, f, k, lat = zip(*mats)
+def _stack_materials(mats, cls=Materials) -> Materials:
+    """Per-material tuples (pattern, then ``cls``'s other fields in order) -> ``cls``."""
+    cols = list(zip(*mats))
     t = lambda x, dt=torch.float32: torch.as_tensor(np.array(x), dtype=dt)  # noqa: E731
-    return Materials(t(p, torch.long), t(c1), t(c2), t(f), t(k), t(lat))
+    return cls(t(cols[0], torch.long), *(t(c) for c in cols[1:]))
 
 
 def _value_noise(lat: torch.Tensor, mat: torch.Tensor, u: torch.Tensor, v: torch.Tensor):
@@ -338,20 +339,27 @@ def _value_noise(lat: torch.Tensor, mat: torch.Tensor, u: torch.Tensor, v: torch
             + (g(iu0, iv1) * (1 - fu) + g(iu1, iv1) * fu) * fv)
 
 
+def patterns(lat: torch.Tensor, mat: torch.Tensor, u: torch.Tensor, v: torch.Tensor):
+    """v1's four patterns at scaled coordinates (u, v) (P,) -> (noise, stripes, tiles, plain),
+    each (P,) in [0, 1], in ``PATTERNS`` order."""
+    n1 = _value_noise(lat, mat, u, v)
+    n2 = _value_noise(lat, mat, u * 3.1 + 7.3, v * 3.1 + 1.9)
+    fine = 0.65 * n1 + 0.35 * n2
+    stripes = 0.5 + 0.5 * torch.sin(u * 2 * math.pi + 3 * n1)
+    stripes = 0.6 * stripes + 0.4 * n2
+    tu, tv = torch.floor(u), torch.floor(v)
+    tile_id = _value_noise(lat, mat, tu * 1.37, tv * 2.11)
+    grout = ((u - tu < 0.06) | (v - tv < 0.06)).float()
+    tiles = (0.7 * tile_id + 0.3 * n2) * (1 - grout)
+    return fine, stripes, tiles, n1
+
+
 def shade_albedo(m: Materials, mat: torch.Tensor, u: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
     """Albedo of surface points. mat (P,) material ids, (u, v) (P,) surface coords in metres -> (P, 3)."""
     f = m.freq[mat]
     pat = m.pattern[mat]
-    n1 = _value_noise(m.lattice, mat, u * f, v * f)
-    n2 = _value_noise(m.lattice, mat, u * f * 3.1 + 7.3, v * f * 3.1 + 1.9)
-    fine = 0.65 * n1 + 0.35 * n2
-    stripes = 0.5 + 0.5 * torch.sin(u * f * 2 * math.pi + 3 * n1)
-    stripes = 0.6 * stripes + 0.4 * n2
-    tu, tv = torch.floor(u * f), torch.floor(v * f)
-    tile_id = _value_noise(m.lattice, mat, tu * 1.37, tv * 2.11)
-    grout = ((u * f - tu < 0.06) | (v * f - tv < 0.06)).float()
-    tiles = (0.7 * tile_id + 0.3 * n2) * (1 - grout)
-    t = torch.where(pat == 0, fine, torch.where(pat == 1, stripes, torch.where(pat == 2, tiles, n1)))
+    fine, stripes, tiles, plain = patterns(m.lattice, mat, u * f, v * f)
+    t = torch.where(pat == 0, fine, torch.where(pat == 1, stripes, torch.where(pat == 2, tiles, plain)))
     w = (t * m.contrast[mat]).unsqueeze(1)
     return m.color1[mat] * (1 - w) + m.color2[mat] * w
 
@@ -414,7 +422,6 @@ def build_scene(rng: np.random.Generator, boxes: str = 'aligned', min_objects: i
     n_target = int(rng.integers(min_objects, max_objects + 1))
     placed_boxes, objects, parts = [], [], []
     attempts = 0
-    free_zone = 0.55  # keep the camera loop's neighbourhood free of tall furniture
     while len(objects) < n_target and attempts < 400:
         attempts += 1
         label = int(rng.choice(len(classes), p=weights))
@@ -426,67 +433,86 @@ def build_scene(rng: np.random.Generator, boxes: str = 'aligned', min_objects: i
         if placement == 'mounted':
             dims[1] = mean[1] * rng.uniform(0.9, 1.1)
         dims[2] = min(dims[2], Lz - 0.1 - (mount[1] if mount else 0))
-        if placement == 'free':
-            yaw = rng.uniform(-math.pi, math.pi) if boxes == 'oriented' else \
-                rng.integers(0, 4) * math.pi / 2
-            lo_xy = -room[:2] / 2 + 0.3
-            xy = rng.uniform(lo_xy, -lo_xy)
-            z0 = 0.0
-        else:
-            wall = int(rng.integers(0, 4))  # 0: -x, 1: +x, 2: -y, 3: +y ; object back to the wall
-            # object front (-y local) faces into the room
-            yaw = {0: -math.pi / 2, 1: math.pi / 2, 2: math.pi, 3: 0.0}[wall]
-            along = room[1] if wall < 2 else room[0]
-            if dims[0] > along - 0.4:
-                continue
-            t = rng.uniform(-(along - dims[0]) / 2 + 0.1, (along - dims[0]) / 2 - 0.1)
-            # mounted objects sit on the wall (a few mm proud of it), furniture a little off it
-            inset = dims[1] / 2 + (0.008 if placement == 'mounted' else rng.uniform(0.02, 0.1))
-            if wall == 0:
-                xy = np.array([-Lx / 2 + inset, t])
-            elif wall == 1:
-                xy = np.array([Lx / 2 - inset, t])
-            elif wall == 2:
-                xy = np.array([t, -Ly / 2 + inset])
-            else:
-                xy = np.array([t, Ly / 2 - inset])
-            z0 = rng.uniform(*mount) if placement == 'mounted' else 0.0
-            if boxes == 'oriented' and placement == 'wall':
-                yaw += rng.uniform(-0.12, 0.12)
-        center = np.array([xy[0], xy[1], z0])
-        lo, hi = _aabb(center, dims, yaw)
-        if np.any(lo[:2] < -room[:2] / 2 + 0.005) or np.any(hi[:2] > room[:2] / 2 - 0.005):
+        pose = place_object(rng, dims, placement, mount, room, boxes, placed_boxes)
+        if pose is None:
             continue
-        if placement != 'mounted' and dims[2] > 1.1:
-            # tall furniture stays clear of the room centre, where the camera loop runs
-            if np.all(np.abs(center[:2]) < room[:2] / 2 - 1.2):
-                continue
-        if any(_rect_overlap((lo, hi), b) for b in placed_boxes):
-            continue
-        if placement == 'free' and np.all(np.abs(center[:2]) < free_zone) and dims[2] > 1.0:
-            continue
+        center, yaw, lo, hi = pose
         placed_boxes.append((lo, hi))
         m0 = len(mats)
         mats += [_random_material(rng, 'object') for _ in range(5)]
         for (pc, ph, slot) in TEMPLATES[template](dims, rng):
-            c, s = math.cos(yaw), math.sin(yaw)
-            pcw = np.array([c * pc[0] - s * pc[1], s * pc[0] + c * pc[1], pc[2]]) + center
-            parts.append((pcw, ph, yaw, m0 + min(slot, 4), len(objects)))
+            parts.append((to_room(pc, center, yaw), ph, yaw, m0 + min(slot, 4), len(objects)))
         objects.append(dict(name=name, label=label, center=center + np.array([0, 0, dims[2] / 2]),
                             dims=dims, yaw=yaw))
     lights = []
     for _ in range(int(rng.integers(2, 4))):
         lights.append([*(rng.uniform(-0.35, 0.35, 2) * room[:2]), Lz - 0.2, rng.uniform(0.8, 1.4)])
+    return scene_from_parts(room, parts, room_mats, _stack_materials(mats), lights, objects)
+
+
+def scene_from_parts(room, parts, room_mats, materials, lights, objects, **extra) -> Scene:
+    """A Scene from ``parts``, a list of (centre (3,), half-size (3,), yaw, material, instance)
+    in the room frame; ``extra`` sets Scene's other fields."""
     f32 = lambda x: torch.as_tensor(np.array(x), dtype=torch.float32)  # noqa: E731
-    scene = Scene(room=room,
-                  part_center=f32([p[0] for p in parts]).reshape(-1, 3),
-                  part_half=f32([p[1] for p in parts]).reshape(-1, 3),
-                  part_yaw=f32([p[2] for p in parts]).reshape(-1),
-                  part_mat=torch.as_tensor([p[3] for p in parts], dtype=torch.long),
-                  part_inst=torch.as_tensor([p[4] for p in parts], dtype=torch.long),
-                  room_mats=torch.as_tensor(room_mats), materials=_stack_materials(mats),
-                  lights=f32(lights), objects=objects)
-    return scene
+    return Scene(room=room,
+                 part_center=f32([p[0] for p in parts]).reshape(-1, 3),
+                 part_half=f32([p[1] for p in parts]).reshape(-1, 3),
+                 part_yaw=f32([p[2] for p in parts]).reshape(-1),
+                 part_mat=torch.as_tensor([p[3] for p in parts], dtype=torch.long),
+                 part_inst=torch.as_tensor([p[4] for p in parts], dtype=torch.long),
+                 room_mats=torch.as_tensor(room_mats), materials=materials,
+                 lights=f32(lights), objects=objects, **extra)
+
+
+# The yaw of an object against wall 0: -x, 1: +x, 2: -y, 3: +y. This turns the x walls' objects'
+# fronts (-y local) to the wall; SynthRooms v2 turns them into the room.
+V1_WALL_YAW = {0: -math.pi / 2, 1: math.pi / 2, 2: math.pi, 3: 0.0}
+
+
+def to_room(pc, center, yaw) -> np.ndarray:
+    """An object-frame point (3,) in the room frame, the object at ``center`` turned by ``yaw``."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([c * pc[0] - s * pc[1], s * pc[0] + c * pc[1], pc[2]]) + center
+
+
+def place_object(rng, dims, placement, mount, room, boxes, placed, wall_yaw=V1_WALL_YAW,
+                 free_zone=0.55):
+    """Draw a pose for an object of ``dims`` placed ``free`` on the floor, against a ``wall`` or
+    ``mounted`` on one, clear of the AABBs ``placed``. -> (centre of its bottom (3,), yaw, AABB lo,
+    hi), or None when the draw does not fit (the caller draws another object)."""
+    Lx, Ly = room[0], room[1]
+    if placement == 'free':
+        yaw = rng.uniform(-math.pi, math.pi) if boxes == 'oriented' else \
+            rng.integers(0, 4) * math.pi / 2
+        lo_xy = -room[:2] / 2 + 0.3
+        xy = rng.uniform(lo_xy, -lo_xy)
+        z0 = 0.0
+    else:
+        wall = int(rng.integers(0, 4))  # object back to the wall
+        yaw = wall_yaw[wall]
+        along = room[1] if wall < 2 else room[0]
+        if dims[0] > along - 0.4:
+            return None
+        t = rng.uniform(-(along - dims[0]) / 2 + 0.1, (along - dims[0]) / 2 - 0.1)
+        # mounted objects sit on the wall (a few mm proud of it), furniture a little off it
+        inset = dims[1] / 2 + (0.008 if placement == 'mounted' else rng.uniform(0.02, 0.1))
+        xy = np.array({0: [-Lx / 2 + inset, t], 1: [Lx / 2 - inset, t], 2: [t, -Ly / 2 + inset],
+                       3: [t, Ly / 2 - inset]}[wall])
+        z0 = rng.uniform(*mount) if placement == 'mounted' else 0.0
+        if boxes == 'oriented' and placement == 'wall':
+            yaw += rng.uniform(-0.12, 0.12)
+    center = np.array([xy[0], xy[1], z0])
+    lo, hi = _aabb(center, dims, yaw)
+    if np.any(lo[:2] < -room[:2] / 2 + 0.005) or np.any(hi[:2] > room[:2] / 2 - 0.005):
+        return None
+    # tall furniture stays clear of the room centre, where the camera loop runs
+    if placement != 'mounted' and dims[2] > 1.1 and np.all(np.abs(center[:2]) < room[:2] / 2 - 1.2):
+        return None
+    if any(_rect_overlap((lo, hi), b) for b in placed):
+        return None
+    if placement == 'free' and np.all(np.abs(center[:2]) < free_zone) and dims[2] > 1.0:
+        return None
+    return center, yaw, lo, hi
 
 
 def sample_trajectory(rng: np.random.Generator, scene: Scene, n_views: int) -> torch.Tensor:

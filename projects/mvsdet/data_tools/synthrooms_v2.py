@@ -161,13 +161,6 @@ def random_material(rng, kind: str, style: Style):
             rng.random((v1.LATTICE, v1.LATTICE)), angle, rng.uniform(s0, s1), rng.uniform(h0, h1))
 
 
-def stack_materials(mats) -> Materials2:
-    cols = list(zip(*mats))
-    t = lambda x, dt=torch.float32: torch.as_tensor(np.array(x), dtype=dt)  # noqa: E731
-    return Materials2(t(cols[0], torch.long), t(cols[1]), t(cols[2]), t(cols[3]), t(cols[4]),
-                      t(cols[5]), t(cols[6]), t(cols[7]), t(cols[8]))
-
-
 def _fbm(lat, mat, u, v, octaves=3):
     out, amp, norm = torch.zeros_like(u), 1.0, 0.0
     for o in range(octaves):
@@ -181,18 +174,8 @@ def _fbm(lat, mat, u, v, octaves=3):
 def _pattern(name, lat, mat, u, v):
     """The pattern value t in [0, 1] of one family at scaled coordinates (u, v) (P,)."""
     vn = v1._value_noise
-    if name in ('noise', 'stripes', 'tiles', 'plain'):  # v1's formulas
-        n1 = vn(lat, mat, u, v)
-        n2 = vn(lat, mat, u * 3.1 + 7.3, v * 3.1 + 1.9)
-        if name == 'noise':
-            return 0.65 * n1 + 0.35 * n2
-        if name == 'stripes':
-            return 0.6 * (0.5 + 0.5 * torch.sin(u * 2 * math.pi + 3 * n1)) + 0.4 * n2
-        if name == 'tiles':
-            tu, tv = torch.floor(u), torch.floor(v)
-            grout = ((u - tu < 0.06) | (v - tv < 0.06)).float()
-            return (0.7 * vn(lat, mat, tu * 1.37, tv * 2.11) + 0.3 * n2) * (1 - grout)
-        return n1
+    if name in v1.PATTERNS:  # v1's own, in its order
+        return v1.patterns(lat, mat, u, v)[v1.PATTERNS.index(name)]
     if name == 'wood':  # planks across v, grain along u, warped rings
         plank = torch.floor(v)
         warp = _fbm(lat, mat, u * 0.4, v * 2.0 + plank * 3.3)
@@ -516,14 +499,8 @@ NOT_CLUTTER_FOR = {'oriented': ('monitor',)}
 
 def _parts_aabb(parts, center, yaw):
     """World AABB (lo, hi) of parts placed at ``center`` with ``yaw``."""
-    c, s = math.cos(yaw), math.sin(yaw)
-    pts = []
-    for pc, ph, _ in parts:
-        for sx in (-1, 1):
-            for sy in (-1, 1):
-                x, y = pc[0] + sx * ph[0], pc[1] + sy * ph[1]
-                pts.append([c * x - s * y + center[0], s * x + c * y + center[1]])
-    pts = np.array(pts)
+    pts = np.array([v1.to_room((pc[0] + sx * ph[0], pc[1] + sy * ph[1], 0.0), center, yaw)[:2]
+                    for pc, ph, _ in parts for sx in (-1, 1) for sy in (-1, 1)])
     zs = [p[0][2] - p[1][2] for p in parts] + [p[0][2] + p[1][2] for p in parts]
     return (np.array([*pts.min(0), center[2] + min(zs)]), np.array([*pts.max(0), center[2] + max(zs)]))
 
@@ -606,35 +583,11 @@ def build_scene(rs: Dict[str, np.random.Generator], boxes: str, style: Style) ->
         if placement == 'mounted':
             dims[1] = mean[1] * ((0.7 + 0.8 * u[3]) if style.on('shapes') else (0.9 + 0.2 * u[3]))
         dims[2] = min(dims[2], Lz - 0.1 - (mount[1] if mount else 0))
-        if placement == 'free':
-            yaw = rng.uniform(-math.pi, math.pi) if boxes == 'oriented' else rng.integers(0, 4) * math.pi / 2
-            lo_xy = -room[:2] / 2 + 0.3
-            xy = rng.uniform(lo_xy, -lo_xy)
-            z0 = 0.0
-        else:
-            wall = int(rng.integers(0, 4))
-            yaw = WALL_YAW[wall]
-            along = room[1] if wall < 2 else room[0]
-            if dims[0] > along - 0.4:
-                continue
-            t = rng.uniform(-(along - dims[0]) / 2 + 0.1, (along - dims[0]) / 2 - 0.1)
-            inset = dims[1] / 2 + (0.008 if placement == 'mounted' else rng.uniform(0.02, 0.1))
-            xy = {0: (-Lx / 2 + inset, t), 1: (Lx / 2 - inset, t), 2: (t, -Ly / 2 + inset),
-                  3: (t, Ly / 2 - inset)}[wall]
-            xy = np.array(xy)
-            z0 = rng.uniform(*mount) if placement == 'mounted' else 0.0
-            if boxes == 'oriented' and placement == 'wall':
-                yaw += rng.uniform(-0.12, 0.12)
-        center = np.array([xy[0], xy[1], z0])
-        lo, hi = v1._aabb(center, dims, yaw)
-        if np.any(lo[:2] < -room[:2] / 2 + 0.005) or np.any(hi[:2] > room[:2] / 2 - 0.005):
+        pose = v1.place_object(rng, dims, placement, mount, room, boxes, placed, WALL_YAW)
+        if pose is None:
             continue
-        if placement != 'mounted' and dims[2] > 1.1 and np.all(np.abs(center[:2]) < room[:2] / 2 - 1.2):
-            continue
-        if any(v1._rect_overlap((lo, hi), b) for b in placed):
-            continue
-        if placement == 'free' and np.all(np.abs(center[:2]) < 0.55) and dims[2] > 1.0:
-            continue
+        center, yaw, lo, hi = pose
+        z0 = center[2]
         fns = template_choices(template, style.family) if style.on('shapes') else (v1.TEMPLATES[template],)
         fn = fns[int(srng.integers(0, len(fns)))]
         used_templates.add(fn.__name__[3:])
@@ -643,10 +596,8 @@ def build_scene(rs: Dict[str, np.random.Generator], boxes: str, style: Style) ->
             footprints.append([lo[0], lo[1], hi[0], hi[1]])
         m0 = len(mats)
         mats += [random_material(mrng, 'object', style) for _ in range(5)]
-        c, s = math.cos(yaw), math.sin(yaw)
         for (pc, ph, slot) in fn(dims, srng):
-            pcw = np.array([c * pc[0] - s * pc[1], s * pc[0] + c * pc[1], pc[2]]) + center
-            parts.append((pcw, ph, yaw, m0 + min(slot, 4), len(objects)))
+            parts.append((v1.to_room(pc, center, yaw), ph, yaw, m0 + min(slot, 4), len(objects)))
         objects.append(dict(name=name, label=label, center=center + np.array([0, 0, dims[2] / 2]),
                             dims=dims, yaw=yaw, top=float(z0 + dims[2]), lo=lo, hi=hi))
     record['templates'] = sorted(used_templates)
@@ -673,15 +624,10 @@ def build_scene(rs: Dict[str, np.random.Generator], boxes: str, style: Style) ->
         record['lights'] = 'v1'
     record['textures'] = sorted({TEXTURES[int(m[0])] for m in mats})
     f32 = lambda x: torch.as_tensor(np.array(x), dtype=torch.float32)  # noqa: E731
-    return v1.Scene(room=room,
-                    part_center=f32([p[0] for p in parts]).reshape(-1, 3),
-                    part_half=f32([p[1] for p in parts]).reshape(-1, 3),
-                    part_yaw=f32([p[2] for p in parts]).reshape(-1),
-                    part_mat=torch.as_tensor([p[3] for p in parts], dtype=torch.long),
-                    part_inst=torch.as_tensor([p[4] for p in parts], dtype=torch.long),
-                    room_mats=torch.arange(6), materials=stack_materials(mats),
-                    lights=f32(lights), objects=objects, light_rgb=f32(col), ambient=f32(ambient),
-                    footprints=f32(footprints).reshape(-1, 4), blocks=placed, record=record)
+    return v1.scene_from_parts(room, parts, range(6), v1._stack_materials(mats, Materials2), lights,
+                               objects, light_rgb=f32(col), ambient=f32(ambient),
+                               footprints=f32(footprints).reshape(-1, 4), blocks=placed,
+                               record=record)
 
 
 def _place_clutter(rng, mrng, style, boxes, room, objects, placed, arch, parts, footprints, mats):
@@ -698,10 +644,8 @@ def _place_clutter(rng, mrng, style, boxes, room, objects, placed, arch, parts, 
     mats.append(tuple(leaf))
 
     def add(local, center, yaw):
-        c, s = math.cos(yaw), math.sin(yaw)
         for (pc, ph, slot) in local:
-            pcw = np.array([c * pc[0] - s * pc[1], s * pc[0] + c * pc[1], pc[2]]) + center
-            parts.append((pcw, np.array(ph), yaw, m0 + min(slot, FOLIAGE), -1))
+            parts.append((v1.to_room(pc, center, yaw), np.array(ph), yaw, m0 + min(slot, FOLIAGE), -1))
 
     if 'skirting' in kinds:  # boards along the walls, broken where something sits on the floor
         h, t = rng.uniform(0.06, 0.12), rng.uniform(0.01, 0.018)
