@@ -634,8 +634,7 @@ def _train_suite(a, argv, iters):
                          command=_command(argv))
                 if jobs > 1:  # its speed figures were measured beside other runs
                     r['side_by_side'] = jobs
-                per_seed[name].append(r)
-                per_seed[name].sort(key=lambda x: x['seed'])
+                per_seed[name].append(r)  # _over_seeds puts them in seed order
                 results[name] = per_seed[name][0] if len(seeds) == 1 else _over_seeds(per_seed[name])
                 _write(stem, a, argv, results, iters, t0, partial=True, kept=kept)
     if failed:

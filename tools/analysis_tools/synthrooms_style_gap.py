@@ -37,12 +37,6 @@ def _benchmark():
     return module
 
 
-def _volume_origin_index(config):
-    from mmengine.config import Config
-    pipeline = Config.fromfile(osp.join(ROOT, config)).test_dataloader.dataset.pipeline
-    return next(i for i, t in enumerate(pipeline) if t['type'] == 'VolumeOrigin')
-
-
 def rows():
     """(row name, style, items or None). ``v2_none`` is v2's generator with every addition off:
     v1's distributions drawn from v2's streams, the paired reference of the single-item rows
@@ -74,7 +68,8 @@ def main(argv=None):
         with open(a.out) as f:
             atomic_write_bytes(a.out[:-5] + '.md', table(json.load(f)).encode())
         return 0
-    score_test = _benchmark().score_test
+    bench = _benchmark()
+    score_test = bench.score_test
     from mvsdet.data_tools.synthrooms import create_split
     from mvsdet.engine.provenance import git_revision
 
@@ -104,8 +99,8 @@ def main(argv=None):
             config, ckpt = RELEASES[rel]
             tag = rel if a.origin == 'cameras' else f'{rel}@{a.origin}'
             key = f'{tag}/{name}'
-            test_options = {} if a.origin == 'cameras' else {
-                f'test_dataloader.dataset.pipeline.{_volume_origin_index(config)}.center': a.origin}
+            test_options = {k: v for k, v in bench.volume_center_options(config, a.origin).items()
+                            if k.startswith('test_dataloader.')}
             if out['rows'].get(key, {}).get('options') == dict(options, **test_options):
                 continue
             m = score_test(config, test_options, a.data_root, osp.join(ROOT, ckpt),
