@@ -77,6 +77,8 @@ SUITES = {
     'main': [
         # MVSDet-tiny as its config ships
         ('mvsdet', MV, {}),
+        # the same with the training augmentations (configs/mvsdet/mvsdet_tiny_synthrooms_aug.py)
+        ('mvsdet_aug', MV_AUG, {}),
         # the paper's recipe (configs/mvsdet/mvsdet_tiny_synthrooms_paper.py)
         ('mvsdet_paper', MV_PAPER, {}),
         ('nerfdet', NERFDET, {}),

@@ -22,6 +22,7 @@ ROOT = osp.dirname(osp.dirname(osp.dirname(osp.abspath(__file__))))
 LABELS = {
     'mvsdet': '**MVSDet-tiny**, as configured',
     'mvsdet_paper': 'MVSDet-tiny, the paper\'s recipe',
+    'mvsdet_aug': 'MVSDet-tiny with the training augmentations',
     'mvsdet_no_warp': 'MVSDet-tiny without the warp loss',
     'mvsdet_warp3': 'MVSDet-tiny, warp loss at weight 3',
     'mvsdet_no_render': 'MVSDet-tiny without the render branch',

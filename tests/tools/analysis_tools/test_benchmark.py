@@ -89,6 +89,7 @@ def test_rows_are_named_by_what_they_train():
     assert tiny['model']['warp_loss']['type'] == 'PhotometricWarpLoss'
     assert main['mvsdet'] == (benchmark.MV, {})
     assert main['mvsdet_paper'] == (benchmark.MV_PAPER, {})
+    assert main['mvsdet_aug'] == (benchmark.MV_AUG, {})  # the augmentation suite's row
     for name, (config, options) in main.items():
         if config != benchmark.MV:
             continue
