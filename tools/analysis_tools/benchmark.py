@@ -300,7 +300,8 @@ def _mean_test(per_seed, key='test'):
 def _score_test_suite(a, stem, iters):
     """``--score-test``: the final checkpoints of the suite JSON's finished runs on another split;
     the JSON keeps its training command and revision, each scored run (and seed) gains
-    ``--score-as`` (``test``, or ``ood_test`` for the out-of-distribution test split)."""
+    ``--score-as`` (``test``, or ``ood_test`` for the out-of-distribution test split): the
+    ``ACCURACY_METRICS`` and, per seed, each ``<class>_AP_<thr>``."""
     key = a.score_as
     if not osp.exists(stem + '.json'):
         raise SystemExit(f'[benchmark] --score-test: {stem}.json not found: train the suite '
@@ -331,8 +332,10 @@ def _score_test_suite(a, stem, iters):
             ckpt = _final_checkpoint(a.work_dir, name, x['seed'], iters)
             print(f'[benchmark] --score-test {a.score_test}: {name} (seed {x["seed"]}) {ckpt}',
                   flush=True)
+            # per class too: what transfers to another split is read class by class
             x[key] = score_test(x['config'], x['options'], a.data_root, ckpt, a.score_test,
-                                osp.join(a.work_dir, 'score_test', name, f'seed{x["seed"]}'))
+                                osp.join(a.work_dir, 'score_test', name, f'seed{x["seed"]}'),
+                                per_class=True)
         if 'seeds' in r:
             r[key] = _mean_test(per_seed, key)
     for name, r in list(results.items()):  # aliases follow the run they are

@@ -104,6 +104,55 @@ def _line(r: dict) -> str:
             f"{f(r['auc_surface_vs_behind'])}")
 
 
+def measure(config, checkpoint, data_root, ann_file, scenes=5, surface_tol=0.2, free_margin=0.3,
+            cfg_options=None, log=print):
+    """The first ``scenes`` scenes of ``ann_file`` in ``data_root`` through ``checkpoint`` (a run
+    of ``config`` with ``cfg_options``) -> (pooled, per-scene rows), the ``summarise`` dicts; each
+    scene's line goes to ``log``."""
+    from mmdet3d.registry import DATASETS, MODELS
+    from mmengine.config import Config
+    from mmengine.dataset import pseudo_collate
+    from mmengine.registry import init_default_scope
+
+    from mvsdet import geometry
+    from mvsdet.engine.checkpoints import load_checked
+    init_default_scope('mmdet3d')
+    cfg = Config.fromfile(config)
+    if cfg_options:
+        cfg.merge_from_dict(cfg_options)
+    cfg.model.backbone.pretrained = False  # every weight comes from the checkpoint
+    model = MODELS.build(cfg.model)
+    load_checked(model, checkpoint, 'CKPT')
+    model.eval()
+    ds_cfg = cfg.test_dataloader.dataset
+    ds_cfg.update(data_root=data_root, ann_file=ann_file)
+    ds = DATASETS.build(ds_cfg)
+    pooled = dict(weight=[], surface=[], free=[], behind=[])
+    rows = []
+    for i in range(min(scenes, len(ds))):
+        batch = model.data_preprocessor(pseudo_collate([ds[i]]), False)
+        x, sample = batch['inputs'], batch['data_samples'][0]
+        if 'depths' not in x:
+            raise KeyError(f'diagnose_lifting: {config}: the test pipeline loads no depth maps '
+                           '(LoadMultiViewImages(load_depth=True))')
+        imgs, K, c2w = x['imgs'][0], x['cam2img'][0], x['cam2world'][0]
+        origin = torch.as_tensor(sample.metainfo['origin'], dtype=imgs.dtype)
+        with torch.no_grad():
+            weight, seen = voxel_weights(model, imgs, K, c2w, origin)
+        pts = geometry.voxel_centers(origin, model.n_voxels, model.voxel_size).reshape(3, -1).T
+        classes = classify_voxels(pts, geometry.projection_matrices(K, c2w), x['depths'][0],
+                                  surface_tol, free_margin)
+        # only voxels the lifting itself sees (its feature map can clip a border pixel)
+        surface, free, behind = (m & seen for m in classes)
+        row = dict(scene=sample.metainfo.get('scene_id', i),
+                   **summarise(weight, surface, free, behind))
+        rows.append(row)
+        for k, v in zip(pooled, (weight, surface, free, behind)):
+            pooled[k].append(v)
+        log(f"{row['scene']}: {_line(row)}")
+    return summarise(*(torch.cat(v) for v in pooled.values())), rows
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument('config')
@@ -124,48 +173,9 @@ def main(argv=None):
                 f'{a.surface_tol} and {a.free_margin}')
     if a.scenes < 1:
         p.error(f'--scenes must be >= 1, got {a.scenes}')
-    from mmdet3d.registry import DATASETS, MODELS
-    from mmengine.config import Config
-    from mmengine.dataset import pseudo_collate
-    from mmengine.registry import init_default_scope
-
-    from mvsdet import geometry
-    from mvsdet.engine.checkpoints import load_checked
-    init_default_scope('mmdet3d')
-    cfg = Config.fromfile(a.config)
-    if a.cfg_options:
-        cfg.merge_from_dict(a.cfg_options)
-    cfg.model.backbone.pretrained = False  # every weight comes from the checkpoint
-    model = MODELS.build(cfg.model)
-    load_checked(model, a.checkpoint, 'CKPT')
-    model.eval()
-    ds_cfg = cfg.test_dataloader.dataset
-    ds_cfg.update(data_root=a.data_root, ann_file=a.ann_file)
-    ds = DATASETS.build(ds_cfg)
-    pooled = dict(weight=[], surface=[], free=[], behind=[])
-    rows = []
-    for i in range(min(a.scenes, len(ds))):
-        batch = model.data_preprocessor(pseudo_collate([ds[i]]), False)
-        x, sample = batch['inputs'], batch['data_samples'][0]
-        if 'depths' not in x:
-            raise KeyError(f'diagnose_lifting: {a.config}: the test pipeline loads no depth maps '
-                           '(LoadMultiViewImages(load_depth=True))')
-        imgs, K, c2w = x['imgs'][0], x['cam2img'][0], x['cam2world'][0]
-        origin = torch.as_tensor(sample.metainfo['origin'], dtype=imgs.dtype)
-        with torch.no_grad():
-            weight, seen = voxel_weights(model, imgs, K, c2w, origin)
-        pts = geometry.voxel_centers(origin, model.n_voxels, model.voxel_size).reshape(3, -1).T
-        classes = classify_voxels(pts, geometry.projection_matrices(K, c2w), x['depths'][0],
-                                  a.surface_tol, a.free_margin)
-        # only voxels the lifting itself sees (its feature map can clip a border pixel)
-        surface, free, behind = (m & seen for m in classes)
-        row = dict(scene=sample.metainfo.get('scene_id', i),
-                   **summarise(weight, surface, free, behind))
-        rows.append(row)
-        for k, v in zip(pooled, (weight, surface, free, behind)):
-            pooled[k].append(v)
-        print(f"{row['scene']}: {_line(row)}", flush=True)
-    total = summarise(*(torch.cat(v) for v in pooled.values()))
+    total, rows = measure(a.config, a.checkpoint, a.data_root, a.ann_file, a.scenes,
+                          a.surface_tol, a.free_margin, a.cfg_options,
+                          log=lambda line: print(line, flush=True))
     print(f'pooled over {len(rows)} scenes: {_line(total)}')
     # the path alone does not say which weights: a release can be replaced under its name
     from mvsdet.engine.provenance import file_sha256, git_revision

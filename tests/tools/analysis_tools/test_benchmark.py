@@ -321,6 +321,16 @@ def test_score_test_gives_the_runs_own_figures_on_its_split(tiny_split, tmp_path
         assert t[k] == pytest.approx(r[k], rel=1e-6)
     for k in ('mAP_0.25', 'mAP_0.50'):
         assert (t[k] is None) == (r[k] is None) and (t[k] is None or abs(t[k] - r[k]) < 0.01)
+    # and per class: every class with a GT box in the split, at both thresholds, and only
+    # classes of the dataset (mmdet3d reports the classes that are predicted or present)
+    import mmengine
+    from mvsdet.classes import SCANNET_CLASSES as classes
+    infos = mmengine.load(osp.join(root, 'synthrooms_infos_tiny.pkl'))['data_list']
+    # the one scene the run tests (indices=1)
+    present = {classes[i['bbox_label_3d']] for x in infos[:1] for i in x['instances']}
+    keys = {k for k in t if '_AP_' in k}
+    assert present and {f'{c}_AP_{th}' for c in present for th in ('0.25', '0.50')} <= keys
+    assert keys <= {f'{c}_AP_{th}' for c in classes for th in ('0.25', '0.50')}
     md = (out_dir / 'synthrooms_main.md').read_text()
     assert '--score-test' in md and '| mvsdet | test: synthrooms_infos_tiny.pkl |' in md
     with pytest.raises(SystemExit, match='no final checkpoint of mvsdet'):
@@ -342,7 +352,7 @@ def test_score_test_seeds_scores_only_those_seeds(tmp_path, monkeypatch):
     benchmark = load_tool('analysis_tools/benchmark.py')
     scored = []
 
-    def fake_score(config, options, data_root, ckpt, ann_file, work_dir):
+    def fake_score(config, options, data_root, ckpt, ann_file, work_dir, per_class=False):
         scored.append(ckpt)
         return {'ann_file': ann_file, 'mAP_0.25': 0.6, 'mAP_0.50': 0.3, 'depth_rmse': 0.9}
 
@@ -444,7 +454,7 @@ def test_score_as_ood_test_keeps_the_test_figures(tmp_path, monkeypatch):
     splits and val."""
     benchmark = load_tool('analysis_tools/benchmark.py')
 
-    def fake_score(config, options, data_root, ckpt, ann_file, work_dir):
+    def fake_score(config, options, data_root, ckpt, ann_file, work_dir, per_class=False):
         return {'ann_file': ann_file, 'mAP_0.25': 0.2 + 0.1 * int(ckpt[-1]),
                 'mAP_0.50': 0.1, 'depth_rmse': 0.9}
     monkeypatch.setattr(benchmark, 'score_test', fake_score)
