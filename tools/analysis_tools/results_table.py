@@ -9,8 +9,10 @@ GT-depth placement bound (``gt_depth`` of the ablation suite). ``ps_sw``: the pa
 table; ``planes``: its table of plane counts with and without the Gaussian branch (rows that
 are the same configuration as a main-suite row are read from it). Depth columns give the RMSE
 and its ratio to the per-scene constant depth of the same split (the main file's
-``references``, or the row's own ``depth_rmse_scene_constant`` where it reported one). Every
-figure is read from the files; nothing is typed in.
+``references``, or the row's own ``depth_rmse_scene_constant`` where it reported one). Where a
+row was also scored on the out-of-distribution test split (``ood_test``), the table gains its
+mAP, its mAP@0.25 over test's and its depth ratio. Every figure is read from the files; nothing
+is typed in.
 """
 import argparse
 import json
@@ -93,8 +95,26 @@ def rows(main: dict, bound: dict = None, items=None):
             cells += [_cell(r['test'], r, 'depth_rmse', '{:.3f}', sd=False),
                       _cell({'r': ratio.get('test')}, {'r': ratio.get('val')}, 'r', '{:.2f}',
                             sd=False)]
-        out.append((name, label, seeds, cells))
+        out.append((name, label, seeds, cells + _ood_cells(r)))
     return out
+
+
+def _ood_cells(r):
+    """The out-of-distribution test split's cells: mAP@0.25 and @0.5 (means +- std), the ratio
+    of its mAP@0.25 to test's, and its depth RMSE over its own per-scene constant; [] for a
+    row never scored there."""
+    if 'ood_test' not in r:
+        return []
+    o, t = r['ood_test'], r['test']
+    ratio = (o['mAP_0.25'] / t['mAP_0.25']
+             if o.get('mAP_0.25') is not None and t.get('mAP_0.25') else None)
+    depth = None
+    if (not (r.get('options') or {}).get('model.proposals_from_gt_depth')
+            and o.get('depth_rmse') is not None and o.get('depth_rmse_scene_constant')):
+        depth = o['depth_rmse'] / o['depth_rmse_scene_constant']
+    return [_cell(o, {}, 'mAP_0.25', '{:.3f}'), _cell(o, {}, 'mAP_0.50', '{:.3f}'),
+            _cell({'r': ratio}, {}, 'r', '{:.2f}', sd=False),
+            _cell({'r': depth}, {}, 'r', '{:.2f}', sd=False)]
 
 
 def table(main: dict, bound: dict = None, which: str = 'main') -> str:
@@ -103,9 +123,15 @@ def table(main: dict, bound: dict = None, which: str = 'main') -> str:
         files = dict(main=main, ablations=bound)
         items = [(name, files[f]['methods'][name], label) for label, f, name in
                  ABLATION_TABLES[which] if name in files[f]['methods']]
-    lines = ['| row | name | seeds | mAP@0.25 | mAP@0.5 | depth RMSE (m) | RMSE / per-scene '
-             'constant |', '| --- | --- | --- | --- | --- | --- | --- |']
-    for name, label, seeds, cells in rows(main, bound, items):
+    got = rows(main, bound, items)
+    ood = any(len(cells) > 4 for _, _, _, cells in got)
+    head = ['row', 'name', 'seeds', 'mAP@0.25', 'mAP@0.5', 'depth RMSE (m)',
+            'RMSE / per-scene constant']
+    if ood:
+        head += ['ood mAP@0.25', 'ood mAP@0.5', 'ood / test @0.25', 'ood RMSE / per-scene constant']
+    lines = ['| ' + ' | '.join(head) + ' |', '|' + ' --- |' * len(head)]
+    for name, label, seeds, cells in got:
+        cells = cells + ['-'] * (len(head) - 3 - len(cells))
         lines.append(f'| {label} | `{name}` | {len(seeds)} | ' + ' | '.join(cells) + ' |')
     refs = main.get('references') or {}
     note = ', '.join(f"{s} {refs[s]['depth_rmse_scene_constant']:.3f} m"

@@ -36,3 +36,21 @@ def test_cells_ratios_and_rows():
     # the bound places at GT depth: its neck's depth is not what it uses
     assert [c.strip() for c in body[2].split('|')[-3:-1]] == ['-', '-']
     assert 'test 0.900 m, val 0.800 m' in lines[-1]
+
+
+def test_ood_columns_are_the_ood_figures_over_their_own_references():
+    rt = load_tool('analysis_tools/results_table.py')
+    test = {'mAP_0.25': 0.5, 'mAP_0.50': 0.3, 'depth_rmse': 0.4, 'depth_rmse_scene_constant': 0.8}
+    ood = {'mAP_0.25': 0.4, 'mAP_0.25_std': 0.02, 'mAP_0.50': 0.2, 'depth_rmse': 0.6,
+           'depth_rmse_scene_constant': 1.2}
+    main = dict(methods={'mvsdet': dict(_row('mvsdet', {'mAP_0.25': 0.5}, test), ood_test=ood),
+                         'nerfdet': _row('nerfdet', {'mAP_0.25': 0.3}, test)}, references={})
+    lines = rt.table(main).splitlines()
+    assert lines[0].endswith('| ood / test @0.25 | ood RMSE / per-scene constant |')
+    mv = [c.strip() for c in lines[2].split('|')[3:-1]]
+    assert mv[5:] == ['0.400 ± 0.020', '0.200', f'{0.4 / 0.5:.2f}', f'{0.6 / 1.2:.2f}']
+    assert [c.strip() for c in lines[3].split('|')[-5:-1]] == ['-'] * 4  # never scored there
+    assert all(ln.count('|') == lines[0].count('|') for ln in lines[:4])
+    # without any ood figures the table keeps its columns
+    del main['methods']['mvsdet']['ood_test']
+    assert 'ood' not in rt.table(main)
