@@ -90,6 +90,7 @@ def transfer(figures):
 
 def table(out) -> str:
     f = lambda v, p=3: '-' if v is None else f'{v:.{p}f}'  # noqa: E731
+    per_class = {n: transfer(r['figures']) for n, r in out['rows'].items()}
     lines = ['# What transfers to the out-of-distribution test split', '',
              *[f'`{c}`' for c in out['commands']], '', f'at `{out.get("git_rev")}`, from '
              f'`{out["suite"]}` (trained at `{out.get("suite_git_rev")}`)', '',
@@ -106,7 +107,7 @@ def table(out) -> str:
                          f'{f(x.get("depth_rmse"))} | {f(rel, 2)} | '
                          f'{f(lift.get("auc_surface_vs_free"))} | '
                          f'{f(lift.get("auc_surface_vs_behind"))} |')
-        t = transfer(r['figures'])
+        t = per_class[name]
         lines.append(f'| {name} | ood / test | {f(t["mAP_0.25"][2], 2)} | '
                      f'{f(t["mAP_0.50"][2], 2)} | {f(t["depth_rmse"][2], 2)} | | | |')
     lines += ['', 'Lifting: the median seed\'s final checkpoint (seed in brackets) on the first '
@@ -115,7 +116,6 @@ def table(out) -> str:
         if 'lifting' in r:
             lines.append(f'- {name} (seed {r["lifting"]["seed"]}): `{r["lifting"]["checkpoint"]}`, '
                          f'sha256 `{r["lifting"]["checkpoint_sha256"][:16]}`')
-    per_class = {n: transfer(r['figures']) for n, r in out['rows'].items()}
     classes = sorted({k for t in per_class.values() for k in t if k.endswith('_AP_0.25')
                       and not k.startswith('mAP')})
 
