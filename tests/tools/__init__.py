@@ -1,4 +1,3 @@
-import importlib.util
 import os.path as osp
 
 ROOT = osp.dirname(osp.dirname(osp.dirname(osp.abspath(__file__))))
@@ -6,9 +5,6 @@ ROOT = osp.dirname(osp.dirname(osp.dirname(osp.abspath(__file__))))
 
 def load_tool(path: str):
     """The script ``tools/<path>`` as a module (scripts are not a package: no sys.path edits)."""
-    full = osp.join(ROOT, 'tools', path)
-    name = 'tool_' + osp.splitext(path)[0].replace('/', '_')
-    spec = importlib.util.spec_from_file_location(name, full)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    from mvsdet.engine.cli import load_script
+    return load_script(osp.join(ROOT, 'tools', path),
+                       'tool_' + osp.splitext(path)[0].replace('/', '_'))

@@ -29,12 +29,8 @@ RELEASES = {
 
 def _benchmark():
     """benchmark.py beside this script, as a module (its test scoring is shared)."""
-    import importlib.util
-    spec = importlib.util.spec_from_file_location(
-        'mvsdet_benchmark', osp.join(ROOT, 'tools', 'analysis_tools', 'benchmark.py'))
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    from mvsdet.engine.cli import load_script
+    return load_script(osp.join(ROOT, 'tools', 'analysis_tools', 'benchmark.py'))
 
 
 def rows():

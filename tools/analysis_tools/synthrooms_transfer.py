@@ -32,12 +32,8 @@ DETECTION = ('mAP_0.25', 'mAP_0.50', 'depth_rmse', 'depth_rmse_scene_constant')
 
 def _load_sibling(name):
     """A script beside this one, as a module."""
-    import importlib.util
-    spec = importlib.util.spec_from_file_location(
-        f'mvsdet_{name}', osp.join(ROOT, 'tools', 'analysis_tools', f'{name}.py'))
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    from mvsdet.engine.cli import load_script
+    return load_script(osp.join(ROOT, 'tools', 'analysis_tools', f'{name}.py'))
 
 
 def _mean(values):

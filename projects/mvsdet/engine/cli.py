@@ -1,5 +1,8 @@
-"""The shared entry point of tools/train.py and tools/test.py."""
+"""The shared entry point of tools/train.py and tools/test.py, and the loader by which one script
+under tools/ uses another."""
+import importlib.util
 import os
+import os.path as osp
 import sys
 
 
@@ -17,3 +20,16 @@ def run_main(main, tool: str) -> None:
             msg = msg.strip().splitlines()[-1]
         print(f'{tool}: error: {msg}', file=sys.stderr)
         sys.exit(2)
+
+
+def load_script(path: str, name: str = None):
+    """The Python file ``path`` as a module. The scripts under tools/ are not a package, so one that
+    reuses another (its scoring, its tables) loads it by path rather than editing ``sys.path``.
+    ``name`` defaults to ``mvsdet_tool_<file stem>``; a second load makes a fresh module."""
+    if not osp.isfile(path):
+        raise FileNotFoundError(f'{path}: no such script')
+    name = name or 'mvsdet_tool_' + osp.splitext(osp.basename(path))[0]
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
