@@ -22,7 +22,8 @@ and each row's config and complete cfg-options) and ``results/synthrooms_<suite>
 stopped half-way and started again with ``--resume`` keeps its finished runs and continues the
 interrupted one from its last checkpoint, ending with the weights of an uninterrupted run.
 ``--seeds`` trains each run once per seed and reports means, ``<metric>_std`` and the per-seed
-figures.
+figures. ``--resume --retrain SEED ...`` trains recorded seeds again, for a run whose final
+checkpoint is gone before its test splits were scored; the new figures replace the recorded ones.
 
 ``--style v2`` runs on a SynthRooms v2 data root (its missing train and val splits are generated
 with v2's seeds; a root or suite JSON of the other style is refused). ``--jobs 2`` trains two
@@ -502,6 +503,11 @@ def main(argv=None):
                    "suite's JSON (--only some) with tools/test.py on this annotation file of "
                    '--data-root (a test split) and record them under each run\'s "test" (or '
                    '--score-as)')
+    p.add_argument('--retrain', type=int, nargs='+', metavar='SEED',
+                   help='with --resume and --only: train these of --seeds again although the '
+                   "suite JSON records them (a run whose final checkpoint is gone, to be scored "
+                   'on a test split); the new figures replace the recorded ones. Training is '
+                   'deterministic, so the same code and data give the same figures')
     p.add_argument('--cfg-options', nargs='+', action=DictAction, metavar='KEY=VALUE',
                    help="added to every run's options, after its own (recorded in each row)")
     p.add_argument('--score-as', choices=SCORED_SPLITS, default='test',
@@ -588,6 +594,10 @@ def _train_suite(a, argv, iters):
     seeds = a.seeds = a.seeds or [a.seed]
     if len(set(seeds)) != len(seeds):
         raise SystemExit(f'[benchmark] --seeds: each seed once, got {seeds}')
+    retrain = set(a.retrain or ())
+    if retrain and (not a.resume or not a.only or not retrain <= set(seeds)):
+        raise SystemExit(f'[benchmark] --retrain {sorted(retrain)}: expected --resume, --only '
+                         f'and seeds among --seeds {seeds}')
     # which name trains each distinct (config, options); the other names are aliases of it
     owner, tasks, per_seed = dict(done), [], {}
     for i, (name, config, options) in enumerate(runs):
@@ -596,7 +606,8 @@ def _train_suite(a, argv, iters):
             continue
         owner[key] = name
         per_seed[name] = [r for r in (results[name].get('seeds', [results[name]])
-                                      if name in results else []) if r.get('seed') in seeds]
+                                      if name in results else [])
+                          if r.get('seed') in seeds and r.get('seed') not in retrain]
         have = {r['seed'] for r in per_seed[name]}
         tasks += [(i, name, config, options, seed) for seed in seeds if seed not in have]
     jobs = max(1, a.jobs)

@@ -290,6 +290,17 @@ def test_seeds_are_averaged_and_resumed_per_seed(tmp_path, monkeypatch):
     m2 = result()['methods']['imvoxelnet']
     assert [s['seed'] for s in m2['seeds']] == [0, 1, 2] and m2['seeds'][:2] == m['seeds']
     assert m2['train_s_per_iter'] == 2.0
+    # --retrain 1: seed 1 is trained again (its figures replaced), seeds 0 and 2 kept as they are
+    calls.clear()
+    benchmark.main(args + ['0', '1', '2', '--resume', '--retrain', '1'])
+    assert [c[0] for c in calls] == [1] and calls[0][2]
+    m3 = result()['methods']['imvoxelnet']
+    assert [s['seed'] for s in m3['seeds']] == [0, 1, 2]
+    assert m3['seeds'][0] == m2['seeds'][0] and m3['seeds'][2] == m2['seeds'][2]
+    assert m3['seeds'][1]['command'].endswith('--retrain 1')
+    for bad in (['0', '1', '--retrain', '1'], ['0', '1', '--resume', '--retrain', '2']):
+        with pytest.raises(SystemExit, match='--retrain'):
+            benchmark.main(args + bad)
 
 
 def test_score_test_gives_the_runs_own_figures_on_its_split(tiny_split, tmp_path):
