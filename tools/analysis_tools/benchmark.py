@@ -506,8 +506,8 @@ def main(argv=None):
     p.add_argument('--retrain', type=int, nargs='+', metavar='SEED',
                    help='with --resume and --only: train these of --seeds again although the '
                    "suite JSON records them (a run whose final checkpoint is gone, to be scored "
-                   'on a test split); the new figures replace the recorded ones. Training is '
-                   'deterministic, so the same code and data give the same figures')
+                   'on a test split); the new figures replace the recorded ones. With the same code, '
+                   'data and threads per run, training is deterministic: the same figures')
     p.add_argument('--cfg-options', nargs='+', action=DictAction, metavar='KEY=VALUE',
                    help="added to every run's options, after its own (recorded in each row)")
     p.add_argument('--score-as', choices=SCORED_SPLITS, default='test',
