@@ -7,7 +7,11 @@ whether the drop is in the depth or after it.
 
     python tools/analysis_tools/synthrooms_style_gap.py [--releases mvsdet imvoxelnet nerfdet]
         [--num-scenes 20] [--views-per-scene 50] [--seed 12] [--data-root data/synthrooms_gap]
-        [--out results/synthrooms_style_gap.json]
+        [--sealed-root data/synthrooms_v2] [--out results/synthrooms_style_gap.json]
+
+With ``--sealed-root``, the rows ``v2_test`` and ``ood_test`` score the releases on the sealed
+test splits of the v2 suite found there (generated as ``docs/data.md`` says, never here): the
+bridge from a release's v1 figures to the v2 suite's test figures.
 
 Rows already in ``--out`` with the same options are kept (the run resumes); splits already on
 disk are reused. It times nothing (generation speed: ``benchmark_generation.py``).
@@ -44,6 +48,11 @@ def rows():
             + [('v2', 'v2', None), ('ood', 'ood', None)])
 
 
+# the v2 suite's sealed test splits: row -> (style, info file in --sealed-root)
+SEALED = {'v2_test': ('v2', 'synthrooms_infos_test.pkl'),
+          'ood_test': ('ood', 'synthrooms_infos_ood_test.pkl')}
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument('--releases', nargs='+', choices=sorted(RELEASES), default=['mvsdet'])
@@ -52,6 +61,8 @@ def main(argv=None):
     p.add_argument('--seed', type=int, default=12)
     p.add_argument('--data-root', default=osp.join(ROOT, 'data', 'synthrooms_gap'))
     p.add_argument('--out', default=osp.join(ROOT, 'results', 'synthrooms_style_gap.json'))
+    p.add_argument('--sealed-root', help='also score the sealed test splits of this data root '
+                   f'(rows {", ".join(SEALED)}; their info files must exist)')
     p.add_argument('--rows', nargs='+', help='only these rows (default: all)')
     p.add_argument('--origin', choices=['cameras', 'views'], default='cameras',
                    help="the test pipeline's VolumeOrigin centre (the releases' configs: cameras); "
@@ -67,7 +78,7 @@ def main(argv=None):
     bench = _benchmark()
     score_test = bench.score_test
     from mvsdet.data_tools.synthrooms import create_split
-    from mvsdet.engine.provenance import git_revision
+    from mvsdet.engine.provenance import file_sha256, git_revision
 
     out = {}
     if osp.exists(a.out):
@@ -80,17 +91,31 @@ def main(argv=None):
     out.pop('command', None)
     out.update(note='released checkpoints (trained on v1) scored with tools/test.py on splits '
                     'of one seed, one style each; v2_only_<item> turns on that v2 addition '
-                    'alone, the others as in v1')
-    todo = [r for r in rows() if not a.rows or r[0] in a.rows]
+                    'alone, the others as in v1; v2_test and ood_test are the sealed test '
+                    'splits of the v2 suite')
+    todo = rows() + ([(n, st, None) for n, (st, _) in SEALED.items()] if a.sealed_root else [])
+    if a.rows and set(a.rows) - {r[0] for r in todo}:
+        p.error(f'--rows {sorted(set(a.rows) - {r[0] for r in todo})}: expected rows among '
+                f'{[r[0] for r in todo]} (the sealed ones need --sealed-root)')
+    todo = [r for r in todo if not a.rows or r[0] in a.rows]
     for name, style, items in todo:
-        split = f'gap_{name}'
-        options = dict(style=style, style_items=None if items is None else list(items), seed=a.seed,
-                       num_scenes=a.num_scenes, views_per_scene=a.views_per_scene,
-                       ann_file=f'synthrooms_infos_{split}.pkl')
-        info = osp.join(a.data_root, options['ann_file'])
-        if not osp.exists(info):
-            create_split(a.data_root, split, a.num_scenes, a.views_per_scene, a.seed,
-                         style=style, items=items)
+        if name in SEALED:  # a sealed split: read, never generated, its bytes named by hash
+            data_root, ann_file = a.sealed_root, SEALED[name][1]
+            info = osp.join(data_root, ann_file)
+            if not osp.isfile(info):
+                raise SystemExit(f'[style-gap] --sealed-root {data_root}: no {ann_file}: '
+                                 'expected the sealed test splits that docs/data.md generates')
+            options = dict(style=style, data_root=osp.relpath(osp.abspath(data_root), ROOT),
+                           ann_file=ann_file, ann_sha256=file_sha256(info))
+        else:
+            split, data_root = f'gap_{name}', a.data_root
+            options = dict(style=style, style_items=None if items is None else list(items),
+                           seed=a.seed, num_scenes=a.num_scenes,
+                           views_per_scene=a.views_per_scene,
+                           ann_file=f'synthrooms_infos_{split}.pkl')
+            if not osp.exists(osp.join(data_root, options['ann_file'])):
+                create_split(data_root, split, a.num_scenes, a.views_per_scene, a.seed,
+                             style=style, items=items)
         for rel in a.releases:
             config, ckpt = RELEASES[rel]
             tag = rel if a.origin == 'cameras' else f'{rel}@{a.origin}'
@@ -99,7 +124,7 @@ def main(argv=None):
                             if k.startswith('test_dataloader.')}
             if out['rows'].get(key, {}).get('options') == dict(options, **test_options):
                 continue
-            m = score_test(config, test_options, a.data_root, osp.join(ROOT, ckpt),
+            m = score_test(config, test_options, data_root, osp.join(ROOT, ckpt),
                            options['ann_file'], osp.join(a.data_root, 'work', key.replace('/', '_')),
                            per_class=True)
             out['rows'][key] = dict(release=tag, row=name, options=dict(options, **test_options),
@@ -120,7 +145,7 @@ def table(out) -> str:
              '| release | row | mAP@0.25 | mAP@0.5 | depth RMSE (m) | scene-constant RMSE (m) '
              '| @0.25 / v1 | @0.25 / v2_none |',
              '| --- | --- | --- | --- | --- | --- | --- | --- |']
-    order = {name: i for i, (name, _, _) in enumerate(rows())}
+    order = {name: i for i, name in enumerate([r[0] for r in rows()] + list(SEALED))}
     releases = list(dict.fromkeys(r['release'] for r in out['rows'].values()))
     ranked = sorted(out['rows'].values(), key=lambda r: (releases.index(r['release']),
                                                          order.get(r['row'], len(order))))

@@ -28,3 +28,44 @@ def test_tables_read_their_figures_from_the_rows():
     # chair loses most, so it comes first; the difference is ood - v1
     assert per_class.index('| chair |') < per_class.index('| door |')
     assert '| chair | 0.900 | 0.600 | 0.200 | -0.700 |' in md
+
+
+def test_sealed_rows_score_the_suites_test_splits_without_generating(tmp_path, monkeypatch):
+    import json
+    import pickle
+    import types
+
+    import pytest
+    gap = load_tool('analysis_tools/synthrooms_style_gap.py')
+    sealed = tmp_path / 'v2'
+    sealed.mkdir()
+    out = str(tmp_path / 'gap.json')
+    argv = ['--sealed-root', str(sealed), '--rows', 'v2_test', 'ood_test', '--out', out,
+            '--data-root', str(tmp_path / 'gap')]
+    with pytest.raises(SystemExit, match='no synthrooms_infos_test.pkl'):
+        gap.main(argv)
+    with pytest.raises(SystemExit):  # a sealed row without --sealed-root is refused
+        gap.main(['--rows', 'ood_test', '--out', out])
+    for name in ('synthrooms_infos_test.pkl', 'synthrooms_infos_ood_test.pkl'):
+        (sealed / name).write_bytes(pickle.dumps({'name': name}))
+    calls = []
+
+    def score_test(config, options, data_root, ckpt, ann_file, work_dir, per_class=False):
+        calls.append((data_root, ann_file, per_class))
+        return {'mAP_0.25': 0.25 if 'ood' in ann_file else 0.5, 'mAP_0.50': 0.1}
+    bench = types.SimpleNamespace(score_test=score_test,
+                                  volume_center_options=lambda config, origin: {})
+    monkeypatch.setattr(gap, '_benchmark', lambda: bench)
+    import mvsdet.data_tools.synthrooms as synthrooms
+    monkeypatch.setattr(synthrooms, 'create_split', lambda *a, **k: pytest.fail('generated'))
+    assert gap.main(argv) == 0
+    assert calls == [(str(sealed), 'synthrooms_infos_test.pkl', True),
+                     (str(sealed), 'synthrooms_infos_ood_test.pkl', True)]
+    rows = json.load(open(out))['rows']
+    from mvsdet.engine.provenance import file_sha256
+    assert rows['mvsdet/ood_test']['options']['ann_sha256'] == file_sha256(
+        str(sealed / 'synthrooms_infos_ood_test.pkl'))
+    assert rows['mvsdet/v2_test']['mAP_0.25'] == 0.5
+    assert gap.main(argv) == 0 and len(calls) == 2  # same options: kept, not scored again
+    (sealed / 'synthrooms_infos_test.pkl').write_bytes(b'regenerated')
+    assert gap.main(argv) == 0 and calls[-1][1] == 'synthrooms_infos_test.pkl'
