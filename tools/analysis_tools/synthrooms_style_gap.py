@@ -100,13 +100,14 @@ def main(argv=None):
     todo = [r for r in todo if not a.rows or r[0] in a.rows]
     for name, style, items in todo:
         if name in SEALED:  # a sealed split: read, never generated, its bytes named by hash
-            data_root, ann_file = a.sealed_root, SEALED[name][1]
-            info = osp.join(data_root, ann_file)
+            # relative to the repository, where tools/test.py runs (and the record is portable)
+            data_root, ann_file = osp.relpath(osp.abspath(a.sealed_root), ROOT), SEALED[name][1]
+            info = osp.join(ROOT, data_root, ann_file)
             if not osp.isfile(info):
-                raise SystemExit(f'[style-gap] --sealed-root {data_root}: no {ann_file}: '
+                raise SystemExit(f'[style-gap] --sealed-root {a.sealed_root}: no {ann_file}: '
                                  'expected the sealed test splits that docs/data.md generates')
-            options = dict(style=style, data_root=osp.relpath(osp.abspath(data_root), ROOT),
-                           ann_file=ann_file, ann_sha256=file_sha256(info))
+            options = dict(style=style, data_root=data_root, ann_file=ann_file,
+                           ann_sha256=file_sha256(info))
         else:
             split, data_root = f'gap_{name}', a.data_root
             options = dict(style=style, style_items=None if items is None else list(items),

@@ -59,8 +59,10 @@ def test_sealed_rows_score_the_suites_test_splits_without_generating(tmp_path, m
     import mvsdet.data_tools.synthrooms as synthrooms
     monkeypatch.setattr(synthrooms, 'create_split', lambda *a, **k: pytest.fail('generated'))
     assert gap.main(argv) == 0
-    assert calls == [(str(sealed), 'synthrooms_infos_test.pkl', True),
-                     (str(sealed), 'synthrooms_infos_ood_test.pkl', True)]
+    import os.path as osp
+    rel = osp.relpath(str(sealed), gap.ROOT)  # where tools/test.py runs
+    assert calls == [(rel, 'synthrooms_infos_test.pkl', True),
+                     (rel, 'synthrooms_infos_ood_test.pkl', True)]
     rows = json.load(open(out))['rows']
     from mvsdet.engine.provenance import file_sha256
     assert rows['mvsdet/ood_test']['options']['ann_sha256'] == file_sha256(
