@@ -42,6 +42,10 @@ the suite's JSON (``--only`` some) with ``tools/test.py`` on another split of ``
 records the figures under each run's (and seed's) ``test``, beside the val figures
 (``--score-as ood_test``: under ``ood_test``, for an out-of-distribution test split). A test split
 is scored once, after every choice was made on val (docs/results.md).
+
+One call at a time writes a suite's JSON: a second one on the same ``--out-dir`` and suite
+(scoring while another call trains, say) is refused before it does anything, as each writes the
+whole suite it read at its start. Score a run once the call that trains it has ended.
 """
 import argparse
 import glob
@@ -298,6 +302,26 @@ def _mean_test(per_seed, key='test'):
     return dict(ann_file=tests[0]['ann_file'], **_means(tests, ACCURACY_METRICS))
 
 
+_LOCKS = []  # the open lock files of this call: a lock lasts as long as its file is open
+
+
+def _lock_suite(stem):
+    """Make this call the only writer of ``stem``.json until :func:`main` returns. Every writer (training
+    or ``--score-test``) holds the suite in memory from its start and writes all of it after each
+    run, so a second writer's figures would be overwritten by the first's next write."""
+    import fcntl
+    os.makedirs(osp.dirname(stem) or '.', exist_ok=True)
+    f = open(stem + '.json.lock', 'a')
+    try:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        f.close()
+        raise SystemExit(f'[benchmark] {stem}.json: another benchmark.py writes it now (training '
+                         'or --score-test; a second writer would lose the other\'s figures): '
+                         'wait until it ends, or give another --out-dir')
+    _LOCKS.append(f)
+
+
 def _score_test_suite(a, stem, iters):
     """``--score-test``: the final checkpoints of the suite JSON's finished runs on another split;
     the JSON keeps its training command and revision, each scored run (and seed) gains
@@ -307,6 +331,7 @@ def _score_test_suite(a, stem, iters):
     if not osp.exists(stem + '.json'):
         raise SystemExit(f'[benchmark] --score-test: {stem}.json not found: train the suite '
                          'first (the same --out-dir and --iters)')
+    _lock_suite(stem)
     out = _read_suite(stem, iters, '--score-test')
     results = out['methods']
     missing = [n for n in a.only or () if n not in results]
@@ -476,6 +501,14 @@ def _one_table(results, ref):
 
 
 def main(argv=None):
+    try:
+        return _main(argv)
+    finally:  # the suite's lock ends with the call (a test calls main several times)
+        while _LOCKS:
+            _LOCKS.pop().close()
+
+
+def _main(argv):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument('--suite', choices=sorted(SUITES), default='main')
     p.add_argument('--iters', type=int, default=None,
@@ -556,6 +589,8 @@ def main(argv=None):
 
 def _train_suite(a, argv, iters):
     """Train (or resume) the suite's runs and write its JSON and Markdown."""
+    stem = osp.join(a.out_dir, f'synthrooms_{a.suite}' + ('_quick' if a.quick else ''))
+    _lock_suite(stem)  # before anything runs: a refused call costs nothing
     _ensure_data(a.data_root, a.quick, a.style)
     suite = [(name, config, {**options, **(a.cfg_options or {}),
                              **volume_center_options(config, a.volume_center)})
@@ -569,7 +604,6 @@ def _train_suite(a, argv, iters):
     results, kept = {}, {}
     done = {}  # identical (config, options) across the paper's tables are trained once
     t0 = time.time()
-    stem = osp.join(a.out_dir, f'synthrooms_{a.suite}' + ('_quick' if a.quick else ''))
     if a.resume and osp.exists(stem + '.json'):
         prev = _read_suite(stem, iters, '--resume')
         if prev.get('style', 'v1') != a.style:

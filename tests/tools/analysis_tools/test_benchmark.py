@@ -570,3 +570,30 @@ def test_volume_center_options_reach_every_loader():
         for loader in ('train_dataloader', 'val_dataloader', 'test_dataloader'):
             ts = [t for t in cfg[loader].dataset.pipeline if t['type'] == 'VolumeOrigin']
             assert [t.get('center') for t in ts] == ['views']
+
+
+def test_a_second_writer_of_a_suite_json_is_refused(tmp_path):
+    """Each writer holds the suite in memory and writes all of it after every run, so a second
+    one (scoring while another trains, say) would lose figures: it must stop before writing, and
+    the lock must end with the call that held it."""
+    import fcntl
+
+    import pytest
+    benchmark = load_tool('analysis_tools/benchmark.py')
+    stem = str(tmp_path / 'synthrooms_main')
+    (tmp_path / 'synthrooms_main.json').write_text('{"iters": 1, "methods": {}}')
+    (tmp_path / 'x.pkl').write_bytes(b'')  # --score-test checks that its split exists
+    other = open(stem + '.json.lock', 'a')  # the other writer (flock: per open file)
+    fcntl.flock(other, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    args = ['--iters', '1', '--out-dir', str(tmp_path), '--work-dir', str(tmp_path / 'w')]
+    with pytest.raises(SystemExit, match='another benchmark.py writes it'):
+        benchmark.main(args + ['--score-test', 'x.pkl', '--data-root', str(tmp_path)])
+    with pytest.raises(SystemExit, match='another benchmark.py writes it'):
+        benchmark.main(args + ['--only', 'imvoxelnet', '--data-root', str(tmp_path)])
+    assert (tmp_path / 'synthrooms_main.json').read_text() == '{"iters": 1, "methods": {}}'
+    other.close()
+    # free again, and released by each call: two scoring calls in a row both get past the lock
+    for _ in range(2):
+        with pytest.raises(SystemExit, match='no finished run'):
+            benchmark.main(args + ['--score-test', 'x.pkl', '--data-root', str(tmp_path),
+                                   '--only', 'mvsdet'])
