@@ -306,9 +306,10 @@ _LOCKS = []  # the open lock files of this call: a lock lasts as long as its fil
 
 
 def _lock_suite(stem):
-    """Make this call the only writer of ``stem``.json until :func:`main` returns. Every writer (training
-    or ``--score-test``) holds the suite in memory from its start and writes all of it after each
-    run, so a second writer's figures would be overwritten by the first's next write."""
+    """Make this call the only writer of ``stem``.json until :func:`main` returns. Every writer
+    (training or ``--score-test``) holds the suite in memory from its start and writes all of it
+    after each run, so a second writer's figures would be overwritten by the first's next write.
+    Creates the folder of ``stem``, where the JSON goes."""
     import fcntl
     os.makedirs(osp.dirname(stem) or '.', exist_ok=True)
     f = open(stem + '.json.lock', 'a')
@@ -786,7 +787,6 @@ def _write(stem, a, argv, results, iters, t0, partial, kept=None):
     out = dict(suite=a.suite, methods=results, iters=iters, quick=a.quick, style=a.style,
                command=_command(argv), git_rev=git_revision(), data_root=a.data_root,
                seconds=time.time() - t0, seeds=a.seeds, partial=partial, **(kept or {}))
-    os.makedirs(a.out_dir, exist_ok=True)
     atomic_write_bytes(stem + '.json', json.dumps(out, indent=1).encode())
     _write_md(stem, a.suite, out, iters)
     curves = {}

@@ -48,9 +48,8 @@ def rows():
             + [('v2', 'v2', None), ('ood', 'ood', None)])
 
 
-# the v2 suite's sealed test splits: row -> (style, info file in --sealed-root)
-SEALED = {'v2_test': ('v2', 'synthrooms_infos_test.pkl'),
-          'ood_test': ('ood', 'synthrooms_infos_ood_test.pkl')}
+# the v2 suite's sealed test splits: row -> (style, split name in --sealed-root)
+SEALED = {'v2_test': ('v2', 'test'), 'ood_test': ('ood', 'ood_test')}
 
 
 def main(argv=None):
@@ -94,14 +93,17 @@ def main(argv=None):
                     'alone, the others as in v1; v2_test and ood_test are the sealed test '
                     'splits of the v2 suite')
     todo = rows() + ([(n, st, None) for n, (st, _) in SEALED.items()] if a.sealed_root else [])
-    if a.rows and set(a.rows) - {r[0] for r in todo}:
-        p.error(f'--rows {sorted(set(a.rows) - {r[0] for r in todo})}: expected rows among '
-                f'{[r[0] for r in todo]} (the sealed ones need --sealed-root)')
+    known = [r[0] for r in todo]
+    if a.rows and set(a.rows) - set(known):
+        p.error(f'--rows {sorted(set(a.rows) - set(known))}: expected rows among {known} '
+                '(the sealed ones need --sealed-root)')
     todo = [r for r in todo if not a.rows or r[0] in a.rows]
     for name, style, items in todo:
+        split = SEALED[name][1] if name in SEALED else f'gap_{name}'
+        ann_file = f'synthrooms_infos_{split}.pkl'
         if name in SEALED:  # a sealed split: read, never generated, its bytes named by hash
             # relative to the repository, where tools/test.py runs (and the record is portable)
-            data_root, ann_file = osp.relpath(osp.abspath(a.sealed_root), ROOT), SEALED[name][1]
+            data_root = osp.relpath(osp.abspath(a.sealed_root), ROOT)
             info = osp.join(ROOT, data_root, ann_file)
             if not osp.isfile(info):
                 raise SystemExit(f'[style-gap] --sealed-root {a.sealed_root}: no {ann_file}: '
@@ -109,12 +111,11 @@ def main(argv=None):
             options = dict(style=style, data_root=data_root, ann_file=ann_file,
                            ann_sha256=file_sha256(info))
         else:
-            split, data_root = f'gap_{name}', a.data_root
+            data_root = a.data_root
             options = dict(style=style, style_items=None if items is None else list(items),
                            seed=a.seed, num_scenes=a.num_scenes,
-                           views_per_scene=a.views_per_scene,
-                           ann_file=f'synthrooms_infos_{split}.pkl')
-            if not osp.exists(osp.join(data_root, options['ann_file'])):
+                           views_per_scene=a.views_per_scene, ann_file=ann_file)
+            if not osp.exists(osp.join(data_root, ann_file)):
                 create_split(data_root, split, a.num_scenes, a.views_per_scene, a.seed,
                              style=style, items=items)
         for rel in a.releases:
