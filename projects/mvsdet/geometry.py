@@ -235,6 +235,56 @@ def look_at(eye: torch.Tensor, target: torch.Tensor, up: torch.Tensor = None) ->
     return T
 
 
+def cube_face_poses(center: torch.Tensor) -> torch.Tensor:
+    """Camera-to-world poses (6, 4, 4) of the 90-degree faces of a cube map at center (3,).
+
+    Face f looks along world axis f // 2, towards its negative end when f is odd (+x, -x, +y,
+    -y, +z, -z); the side faces keep +z up, the up and down faces +y.
+    """
+    fwd = torch.tensor([[1., 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]],
+                       dtype=center.dtype, device=center.device)
+    up = torch.tensor([[0., 0, 1]] * 4 + [[0, 1, 0]] * 2, dtype=center.dtype,
+                      device=center.device)
+    eye = center.expand(6, 3)
+    return look_at(eye, eye + fwd, up)
+
+
+def cube_face_intrinsics(size: int, dtype=torch.float64) -> torch.Tensor:
+    """K (3, 3) of one size x size face of a cube map: a 90-degree field of view, so the focal
+    length is half the size."""
+    return torch.tensor([[size / 2, 0, (size - 1) / 2], [0, size / 2, (size - 1) / 2], [0, 0, 1]],
+                        dtype=dtype)
+
+
+@full_precision
+def cube_map_project(points: torch.Tensor, faces: torch.Tensor, size: int,
+                     eps: float = 1e-6) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The face of a cube map that sees each point, and where on it.
+
+    Each point goes to one face only, the one along the major axis of its direction from the
+    centre: projecting into all six and keeping the visible ones costs six times as much and
+    leaves the points on a face's edge to two.
+
+    Args:
+        points (P, 3) world points; faces (6, 4, 4) from :func:`cube_face_poses`; size texels per
+        face side (:func:`cube_face_intrinsics`).
+    Returns:
+        face (P,) long in [0, 6), uv (P, 2) texel coordinates on it (u = column, v = row, in
+        [-0.5, size - 0.5] up to rounding), depth (P,) its camera z, >= 0 (0 only at the
+        centre, where uv comes from a clamped depth).
+    """
+    R, eye = faces[:, :3, :3], faces[0, :3, 3]
+    rel = points - eye
+    a = rel.abs()
+    axis = torch.where((a[:, 0] >= a[:, 1]) & (a[:, 0] >= a[:, 2]), 0,
+                       torch.where(a[:, 1] >= a[:, 2], 1, 2))
+    face = 2 * axis + (rel.gather(1, axis[:, None])[:, 0] < 0).long()
+    cam = torch.einsum('pji,pj->pi', R[face], rel)  # (P, 3): R^T (p - eye), one face per point
+    depth = cam[:, 2]
+    uv = cam[:, :2] / depth.clamp(min=eps)[:, None] * (size / 2) + (size - 1) / 2
+    return face, uv, depth
+
+
 def nearest_pixels(points: torch.Tensor, projection: torch.Tensor, h: int,
                    w: int) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Nearest feature-map pixel of every point in every view (the paper's nearest interpolation).

@@ -284,23 +284,14 @@ def _lights(rng, room, setting: str) -> Tuple[np.ndarray, np.ndarray, np.ndarray
 SHADOW_MAP = 128  # texels per cube face
 
 
-def _cube_faces(light: torch.Tensor) -> torch.Tensor:
-    """Camera-to-room poses (6, 4, 4) of a light's cube faces (OpenCV cameras, 90 degree FOV)."""
-    fwd = torch.tensor([[1., 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]],
-                       dtype=torch.float64)
-    up = torch.tensor([[0., 0, 1]] * 4 + [[0, 1, 0]] * 2, dtype=torch.float64)
-    eye = light.double().expand(6, 3)
-    return geometry.look_at(eye, eye + fwd, up)
-
-
 def shadow_maps(scene: v1.Scene) -> Tuple[torch.Tensor, torch.Tensor]:
     """Depth cube maps of every light: (L, 6, S, S) camera z per face, and the faces' poses
     (L, 6, 4, 4)."""
     S = SHADOW_MAP
-    K = torch.tensor([[S / 2, 0, (S - 1) / 2], [0, S / 2, (S - 1) / 2], [0, 0, 1]], dtype=torch.float64)
+    K = geometry.cube_face_intrinsics(S)
     maps, poses = [], []
     for light in scene.lights[:, :3]:
-        faces = _cube_faces(light)
+        faces = geometry.cube_face_poses(light.double())
         poses.append(faces)
         maps.append(torch.stack([v1.cast_rays(scene, K, f, S, S)[2] for f in faces]))
     return torch.stack(maps), torch.stack(poses).float()
@@ -319,22 +310,13 @@ def shadow_lookup(maps: torch.Tensor, poses: torch.Tensor, pts: torch.Tensor,
     L, _, S, _ = maps.shape
     out = []
     for li in range(L):
-        R, eye = poses[li, :, :3, :3], poses[li, 0, :3, 3]
-        rel = pts - eye
-        a = rel.abs()
-        # the face whose frustum holds the point: the major axis of its direction, and its sign
-        axis = torch.where((a[:, 0] >= a[:, 1]) & (a[:, 0] >= a[:, 2]), 0,
-                           torch.where(a[:, 1] >= a[:, 2], 1, 2))
-        face = 2 * axis + (rel.gather(1, axis[:, None])[:, 0] < 0).long()
-        c = torch.einsum('pji,pj->pi', R[face], rel)  # (P, 3) in that face's camera
-        z = c[:, 2].clamp(min=1e-6)
-        u = c[:, 0] / z * (S / 2) + (S - 1) / 2
-        v = c[:, 1] / z * (S / 2) + (S - 1) / 2
+        face, uv, z = geometry.cube_map_project(pts, poses[li], S)
+        z = z.clamp(min=1e-6)
         tan = (1 - cos[li] ** 2).clamp(min=0).sqrt() / cos[li].clamp(min=0.2)
         bias = 0.015 + z * (2.0 / S) * (0.7 + tan)
         flat = maps[li].reshape(-1)
         lit = torch.zeros_like(z)
-        iu0, iv0, base = u.round().long(), v.round().long(), face * S * S
+        iu0, iv0, base = uv[:, 0].round().long(), uv[:, 1].round().long(), face * S * S
         for du in (-1, 1):  # 4 taps a texel either side: a penumbra of about 3 texels
             iu = (iu0 + du).clamp(0, S - 1)
             for dv in (-1, 1):
