@@ -2,11 +2,13 @@
 
     python tools/analysis_tools/results_table.py [--table main|ps_sw|planes]
                                                  [--main results/synthrooms_main.json]
-                                                 [--ablations results/synthrooms_ablations.json]
+                                                 [--ablations FILE]
 
 ``main``: every row of the main suite's JSON that has test figures, in the suite's order, then the
-GT-depth placement bound (``gt_depth`` of the ablation suite). ``ps_sw``: the paper's PS / SW
-table; ``planes``: its table of plane counts with and without the Gaussian branch (rows that
+GT-depth placement bound (``gt_depth`` of the ablation suite). --ablations defaults to the
+``synthrooms_ablations.json`` beside --main, and a suite trained on other data (another
+``data_root``) is refused: a bound from another benchmark would read as this one's.
+``ps_sw``: the paper's PS / SW table; ``planes``: its table of plane counts with and without the Gaussian branch (rows that
 are the same configuration as a main-suite row are read from it). Depth columns give the RMSE
 and its ratio to the per-scene constant depth of the same split (the main file's
 ``references``, or the row's own ``depth_rmse_scene_constant`` where it reported one). Where a
@@ -117,7 +119,16 @@ def _ood_cells(r):
             _cell({'r': depth}, {}, 'r', '{:.2f}', sd=False)]
 
 
+def _data_root(suite: dict):
+    """The suite's data_root as one spelling: relative ones are relative to the repository."""
+    d = suite.get('data_root')
+    return None if d is None else osp.normpath(osp.join(ROOT, d))
+
+
 def table(main: dict, bound: dict = None, which: str = 'main') -> str:
+    if bound is not None and _data_root(bound) != _data_root(main):
+        raise ValueError(f"the ablation suite's data_root {bound.get('data_root')!r} is not the "
+                         f"main suite's {main.get('data_root')!r}: one table holds one benchmark")
     items = None
     if which != 'main':
         files = dict(main=main, ablations=bound)
@@ -146,8 +157,11 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument('--table', choices=['main', *ABLATION_TABLES], default='main')
     p.add_argument('--main', default=osp.join(ROOT, 'results/synthrooms_main.json'))
-    p.add_argument('--ablations', default=osp.join(ROOT, 'results/synthrooms_ablations.json'))
+    p.add_argument('--ablations', default=None,
+                   help='the ablation suite (default: synthrooms_ablations.json beside --main)')
     a = p.parse_args(argv)
+    if a.ablations is None:
+        a.ablations = osp.join(osp.dirname(osp.abspath(a.main)), 'synthrooms_ablations.json')
     with open(a.main) as f:
         main_suite = json.load(f)
     ablations = None
@@ -156,7 +170,10 @@ def main(argv=None):
             ablations = json.load(f)
     elif a.table != 'main':
         p.error(f'--table {a.table} needs the ablation suite: no file {a.ablations}')
-    print(table(main_suite, ablations, a.table))
+    try:
+        print(table(main_suite, ablations, a.table))
+    except ValueError as e:
+        p.error(f'{a.ablations}: {e}')
     return 0
 
 

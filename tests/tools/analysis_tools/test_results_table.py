@@ -1,5 +1,10 @@
 """tools/analysis_tools/results_table.py: the cells are the files' figures, the depth ratio is the
 RMSE over the same split's per-scene constant, rows without test figures are left out."""
+import json
+import os.path as osp
+
+import pytest
+
 from .. import load_tool
 
 
@@ -54,3 +59,30 @@ def test_ood_columns_are_the_ood_figures_over_their_own_references():
     # without any ood figures the table keeps its columns
     del main['methods']['mvsdet']['ood_test']
     assert 'ood' not in rt.table(main)
+
+
+def test_the_bound_comes_from_the_same_benchmark(tmp_path, capsys):
+    """--ablations defaults to the file beside --main, and a bound trained on other data is
+    refused rather than shown as this benchmark's."""
+    rt = load_tool('analysis_tools/results_table.py')
+    test = {'mAP_0.25': 0.5, 'mAP_0.50': 0.3}
+    main = dict(methods={'mvsdet': _row('mvsdet', {'mAP_0.25': 0.5}, test)}, references={},
+                data_root='data/synthrooms_v2')
+    bound = dict(methods={'gt_depth': _row('gt_depth', {'mAP_0.25': 0.6}, dict(test, **{
+        'mAP_0.25': 0.7}), options={'model.proposals_from_gt_depth': True})}, references={},
+        data_root=osp.join(rt.ROOT, 'data', 'synthrooms_v2'))  # the same root, spelt absolute
+    (tmp_path / 'synthrooms_main.json').write_text(json.dumps(main))
+    (tmp_path / 'synthrooms_ablations.json').write_text(json.dumps(bound))
+    assert rt.main(['--main', str(tmp_path / 'synthrooms_main.json')]) == 0
+    assert '`gt_depth`' in capsys.readouterr().out
+    bound['data_root'] = 'data/synthrooms'
+    (tmp_path / 'synthrooms_ablations.json').write_text(json.dumps(bound))
+    with pytest.raises(SystemExit) as e:
+        rt.main(['--main', str(tmp_path / 'synthrooms_main.json')])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert 'synthrooms_ablations.json' in err and "data_root 'data/synthrooms'" in err
+    # no ablation suite beside it: the main rows alone
+    (tmp_path / 'synthrooms_ablations.json').unlink()
+    assert rt.main(['--main', str(tmp_path / 'synthrooms_main.json')]) == 0
+    assert '`gt_depth`' not in capsys.readouterr().out
