@@ -7,15 +7,13 @@
 ``main``: every row of the main suite's JSON that has test figures, in the suite's order, then the
 GT-depth placement bound (``gt_depth`` of the ablation suite). --ablations defaults to the
 ``synthrooms_ablations.json`` beside --main, and a suite trained on other data (another
-``data_root``) is refused: a bound from another benchmark would read as this one's.
-``ps_sw``: the paper's PS / SW table; ``planes``: its table of plane counts with and without
-the Gaussian branch (rows that are the same configuration as a main-suite row are read from
-it). Depth columns give the RMSE
-and its ratio to the per-scene constant depth of the same split (the main file's
-``references``, or the row's own ``depth_rmse_scene_constant`` where it reported one). Where a
-row was also scored on the out-of-distribution test split (``ood_test``), the table gains its
-mAP, its mAP@0.25 over test's and its depth ratio. Every figure is read from the files; nothing
-is typed in.
+``data_root``) is refused: a bound from another benchmark would read as this one's. ``ps_sw``: the
+paper's PS / SW table; ``planes``: its table of plane counts with and without the Gaussian branch
+(rows that are the same configuration as a main-suite row are read from it). Depth columns give the
+RMSE and its ratio to the per-scene constant depth of the same split (the main file's
+``references``, or the row's own ``depth_rmse_scene_constant`` where it reported one). Where a row
+was also scored on the out-of-distribution test split (``ood_test``), the table gains its mAP, its
+mAP@0.25 over test's and its depth ratio. Every figure is read from the files; nothing is typed in.
 """
 import argparse
 import json
