@@ -1,6 +1,7 @@
 """mvsdet.geometry against closed forms and brute force."""
 import math
 
+import numpy as np
 import torch
 
 from mvsdet import geometry
@@ -63,3 +64,17 @@ def test_cube_map_project_matches_projecting_into_every_face():
     # and each face's square holds what it sees: a 90-degree field of view
     half = torch.atan2((uv - (size - 1) / 2).abs(), torch.tensor(size / 2, dtype=torch.float64))
     assert (half <= math.pi / 4 + 1e-9).all()
+
+
+def test_transform_points_against_homogeneous_coordinates():
+    g = torch.Generator().manual_seed(1)
+    T = _random_pose(g)
+    T[:3, :3] *= 1.5  # an affine map too: no rigid-only shortcut may be taken
+    pts = torch.randn(4, 7, 3, generator=g, dtype=torch.float64)
+    hom = torch.cat([pts, torch.ones(4, 7, 1, dtype=torch.float64)], -1)
+    want = (hom @ T.T)[..., :3]
+    torch.testing.assert_close(geometry.transform_points(pts, T), want)
+    np.testing.assert_allclose(geometry.transform_points(pts.numpy(), T.numpy()), want.numpy(),
+                               rtol=1e-12, atol=1e-12)
+    back = geometry.transform_points(geometry.transform_points(pts, T), torch.linalg.inv(T))
+    torch.testing.assert_close(back, pts)

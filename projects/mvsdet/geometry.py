@@ -7,7 +7,8 @@ Conventions (shared by ScanNet, ARKitScenes and SynthRooms):
     integer coordinates (u = column, v = row);
   * a ``projection`` (..., 3, 4) = K @ world2cam[:3] maps world points to (u*d, v*d, d).
 
-All functions take torch tensors and broadcast over leading batch dimensions. Under
+All functions take torch tensors (``transform_points`` numpy arrays too) and broadcast over
+leading batch dimensions. Under
 ``torch.autocast`` (mixed-precision training) the projection math still runs in float32.
 """
 import functools
@@ -47,6 +48,13 @@ def invert_rigid(T: torch.Tensor) -> torch.Tensor:
     out[..., :3, 3:] = -Rt @ t
     out[..., 3, 3] = 1
     return out
+
+
+def transform_points(points, T):
+    """Points through one 4x4 rigid (or affine) transform. points (..., P, 3), T (4, 4) ->
+    (..., P, 3); torch tensors or numpy arrays, without the homogeneous coordinate (no (P, 4)
+    copy of a mesh's vertices)."""
+    return points @ T[:3, :3].T + T[:3, 3]
 
 
 def camera_centers(cam2world: torch.Tensor) -> torch.Tensor:

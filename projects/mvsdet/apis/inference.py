@@ -7,6 +7,8 @@ import numpy as np
 import torch
 from mmengine.config import Config
 
+from ..geometry import is_rotation, transform_points
+
 
 def load_config(config: Union[str, Config], cfg_options: Optional[dict] = None) -> Config:
     """A config path (or a Config, copied) with ``cfg_options`` merged as ``--cfg-options``
@@ -189,7 +191,6 @@ def inference_capture(model, capture, views: int = None, align='auto', scale: fl
         align_m = np.asarray(align, dtype=np.float64)
         if align_m.shape != (4, 4) or not np.isfinite(align_m).all():
             raise ValueError('--align must be auto, none or a file with a finite 4x4 matrix')
-        from ..geometry import is_rotation
         if not is_rotation(align_m[:3, :3]) or np.abs(align_m[3] - [0, 0, 0, 1]).max() > 1e-6:
             raise ValueError('--align: the 4x4 matrix must be rigid (a rotation and a '
                              'translation, last row 0 0 0 1)')
@@ -200,8 +201,7 @@ def inference_capture(model, capture, views: int = None, align='auto', scale: fl
     keep = pred.scores_3d > score_thr
     bx = pred.bboxes_3d[keep]
     corners = bx.corners.double().numpy().reshape(-1, 8, 3)
-    inv = np.linalg.inv(align_m)
-    corners_world = corners @ inv[:3, :3].T + inv[:3, 3]
+    corners_world = transform_points(corners, np.linalg.inv(align_m))
     classes = _class_names(cfg)
     centers = bx.gravity_center.double().numpy()
     dims = bx.dims.double().numpy()

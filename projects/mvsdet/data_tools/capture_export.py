@@ -10,6 +10,8 @@ import cv2
 import numpy as np
 import torch
 
+from ..geometry import transform_points
+
 
 def rigid_move(yaw_deg, tilt_deg, offset):
     """A world move (4, 4): a yaw about z (degrees), then a tilt about a horizontal axis, then
@@ -107,15 +109,14 @@ def reference_boxes(model, scene, align=np.eye(4)):
     os.unlink(path)
     p = sample.pred_instances_3d
     corners = p.bboxes_3d.corners.double().numpy()
-    inv = np.linalg.inv(align)
-    return corners @ inv[:3, :3].T + inv[:3, 3], p.labels_3d.numpy(), p.scores_3d.numpy()
+    return (transform_points(corners, np.linalg.inv(align)), p.labels_3d.numpy(),
+            p.scores_3d.numpy())
 
 
 def corners_in_aligned_frame(result, T):
     """infer's corners_world (the moved world) -> the scene's axis-aligned frame."""
     c = np.array([b['corners_world'] for b in result['boxes']]).reshape(-1, 8, 3)
-    inv = np.linalg.inv(T)
-    return c @ inv[:3, :3].T + inv[:3, 3]
+    return transform_points(c, np.linalg.inv(T))
 
 
 def match_boxes(ref, got):

@@ -36,7 +36,7 @@ import cv2
 import numpy as np
 import torch
 
-from ..geometry import scale_intrinsics
+from ..geometry import scale_intrinsics, transform_points
 from ..classes import SCANNET_CLASSES
 from ..io import (SceneDirWriter, atomic_dump_pickle, check_can_write_info, check_int_at_least,
                  encode_depth_png, encode_jpg, matrix_text, prepare_output)
@@ -156,7 +156,7 @@ def scene_boxes(scan_dir: str, scene: str, align: np.ndarray, label_map: dict):
     ply = PlyData.read(osp.join(scan_dir, f'{scene}_vh_clean_2.ply'))
     v = ply['vertex']
     pts = np.stack([v['x'], v['y'], v['z']], 1).astype(np.float64)
-    pts = pts @ align[:3, :3].T + align[:3, 3]
+    pts = transform_points(pts, align)
     with open(osp.join(scan_dir, f'{scene}_vh_clean_2.0.010000.segs.json')) as f:
         seg = np.asarray(json.load(f)['segIndices'])
     if len(seg) != len(pts):

@@ -775,7 +775,7 @@ def generate_scene(seed: int, index: int, n_views: int, boxes: str = 'aligned',
     out_boxes, labels = [], []
     for k in keep:
         o = scene.objects[k]
-        c = world_from_room[:3, :3] @ o['center'] + world_from_room[:3, 3]
+        c = geometry.transform_points(o['center'], world_from_room)
         dx, dy, dz = o['dims']
         if boxes == 'aligned':
             quarter = int(round(o['yaw'] / (math.pi / 2))) % 2

@@ -19,7 +19,7 @@ from typing import Dict, Optional, Tuple
 import torch
 from mmengine.logging import print_log
 
-from ...geometry import full_precision
+from ...geometry import full_precision, transform_points
 
 ALPHA_MAX = 0.99
 ALPHA_MIN = 1.0 / 255  # contributions below this are skipped (as 3DGS / gsplat)
@@ -46,8 +46,8 @@ def project_gaussians(means, covs, viewmat, K, opacities, near: float = 0.05):
     """-> mean2d (G, 2), conic (G, 3) (inverse 2D covariance a, b, c), depth (G,), radius (G,)
     (pixels beyond it see opacity < 1/255), visible (G,) bool (in front of ``near``, and opaque
     enough to show at all)."""
-    R, t = viewmat[:3, :3], viewmat[:3, 3]
-    cam = means @ R.T + t
+    R = viewmat[:3, :3]
+    cam = transform_points(means, viewmat)
     z = cam[:, 2]
     visible = z > near
     zc = torch.where(visible, z, torch.full_like(z, near))
