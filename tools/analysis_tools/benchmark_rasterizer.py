@@ -1,5 +1,5 @@
 """Time the pure-PyTorch Gaussian rasterizer: forward + backward of ~10k pixel-aligned Gaussians
-at 120x160 (the issue's CPU target: a few seconds on 2 cores).
+at 120x160 (about one target view of a paper-scale training step, rendered from 3 sources).
 
     python tools/analysis_tools/benchmark_rasterizer.py [--gaussians 10000] [--tile 8] [--repeats 3]
 """
