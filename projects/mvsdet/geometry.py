@@ -8,8 +8,8 @@ Conventions (shared by ScanNet, ARKitScenes and SynthRooms):
   * a ``projection`` (..., 3, 4) = K @ world2cam[:3] maps world points to (u*d, v*d, d).
 
 All functions take torch tensors (``transform_points`` numpy arrays too) and broadcast over
-leading batch dimensions. Under
-``torch.autocast`` (mixed-precision training) the projection math still runs in float32.
+leading batch dimensions. Under ``torch.autocast`` (mixed-precision training) the projection
+math still runs in float32.
 """
 import functools
 from typing import Tuple
