@@ -62,11 +62,12 @@ def main(argv=None):
     s.add_argument('--boxes', choices=['aligned', 'oriented'], default='aligned')
     s.add_argument('--image-size', type=_size, default=(240, 320))
     s.add_argument('--workers', type=positive_int, default=2)
-    s.add_argument('--style', choices=['v1', 'v2', 'ood'], default='v1',
-                   help='v1: the released benchmark; v2: more varied rooms (materials, shadowed '
-                        'light, sensor effects, clutter, templates, room shapes, camera paths); '
-                        'ood: v2 drawn from texture families, lights, clutter and templates v2 '
-                        'never uses')
+    s.add_argument('--style', choices=['v1', 'v2', 'ood'], default='v2',
+                   help='v2 (the benchmark): varied rooms (materials, shadowed light, sensor '
+                        'effects, clutter, templates, room shapes, camera paths); ood: v2 drawn '
+                        'from texture families, lights, clutter and templates v2 never uses; '
+                        'v1: simpler rooms (fixed lights without shadows, no sensor effects, '
+                        'no clutter, box rooms, one camera loop)')
     s.add_argument('--style-items', type=_items, default=None,
                    help='v2/ood only: keep only these comma-separated additions (of materials, '
                         'light, sensor, clutter, shapes, rooms, cameras), the others as in v1')

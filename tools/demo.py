@@ -1,6 +1,7 @@
 """`make demo`: the project's main job on the embedded SynthRooms benchmark, end to end.
 
-Generates a small SynthRooms train/val split (reused when present), checks it (statistics, the
+Generates a small SynthRooms train/val split (``--style``, default v2, the benchmark's; reused
+when present), checks it (statistics, the
 multi-view depth consistency of its depth maps, pictures of its GT boxes). Then the released
 checkpoints in checkpoints/ (those present): the MVSDet-tiny release is evaluated on that val
 split (seed 2; the releases were trained on the seed-1 train split) and its detections drawn, and
@@ -57,6 +58,8 @@ def main(argv=None):
     p.add_argument('--val-scenes', type=int, default=10)
     p.add_argument('--views', type=int, default=20)
     p.add_argument('--epochs', type=int, default=5, help='training epochs over the train split')
+    p.add_argument('--style', choices=['v1', 'v2', 'ood'], default='v2',
+                   help='the SynthRooms style of the generated splits (docs/data.md)')
     p.add_argument('--skip-train', action='store_true',
                    help='only the released checkpoints: no short training run')
     p.add_argument('--checkpoints', default=osp.join(ROOT, 'checkpoints'),
@@ -73,15 +76,17 @@ def main(argv=None):
     init_default_scope('mmdet3d')
     MMLogger.get_instance('mvsdet_demo', log_level='WARNING')  # keep dataset tables out of the way
     t0 = time.time()
-    data = osp.join(a.out, 'synthrooms')
+    data = osp.join(a.out, f'synthrooms_{a.style}')
     os.makedirs(a.out, exist_ok=True)
     for split, n, seed in (('train', a.train_scenes, 1), ('val', a.val_scenes, 2)):
         info = osp.join(data, f'synthrooms_infos_{split}.pkl')
         if osp.exists(info):
             print(f'[demo] {info} exists, reusing it')
         else:
-            print(f'[demo] generating SynthRooms {split}: {n} scenes x {a.views} views (seed {seed})')
-            create_split(data, split, n, a.views, seed, 'aligned', (240, 320), workers=2)
+            print(f'[demo] generating SynthRooms {a.style} {split}: {n} scenes x {a.views} views '
+                  f'(seed {seed})')
+            create_split(data, split, n, a.views, seed, 'aligned', (240, 320), workers=2,
+                         style=a.style)
     cfg = osp.join(ROOT, 'configs/_base_/datasets/synthrooms.py')
     train = _dataset(cfg, data, 'train', False)
     val = _dataset(cfg, data, 'val', True)

@@ -7,7 +7,7 @@ train_pipeline = [
     dict(type='MultiViewSampleViews', num_views=12, num_target_views=0, mode='random'),
     dict(type='LoadMultiViewImages', load_depth=True),
     dict(type='MultiViewResizePad', img_scale=(120, 160)),
-    dict(type='VolumeOrigin', z_center=1.6, random_shift=(0.3, 0.3, 0.0)),
+    dict(type='VolumeOrigin', z_center=1.6, random_shift=(0.3, 0.3, 0.0), center='views'),
     dict(type='PackMultiViewInputs'),
 ]
 train_dataloader = dict(dataset=dict(pipeline=train_pipeline))

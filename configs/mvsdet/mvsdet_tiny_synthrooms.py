@@ -32,18 +32,21 @@ val_evaluator = [dict(type='MultiViewIndoorMetric', iou_thr=[0.25, 0.5]), dict(t
 test_evaluator = val_evaluator
 
 img_scale = (120, 160)
+# the volume centred on what the cameras look at: a sweep or a walk along one side of the room
+# (SynthRooms v2's camera paths) puts the mean camera near a wall, where a volume centred on
+# it would lie half outside the room
 train_pipeline = [
     dict(type='MultiViewSampleViews', num_views=12, num_target_views=2, mode='random'),
     dict(type='LoadMultiViewImages', load_depth=True),
     dict(type='MultiViewResizePad', img_scale=img_scale, target_scale=(60, 80)),
-    dict(type='VolumeOrigin', z_center=1.6, random_shift=(0.3, 0.3, 0.0)),
+    dict(type='VolumeOrigin', z_center=1.6, random_shift=(0.3, 0.3, 0.0), center='views'),
     dict(type='PackMultiViewInputs'),
 ]
 test_pipeline = [
     dict(type='MultiViewSampleViews', num_views=12, mode='even'),
     dict(type='LoadMultiViewImages', load_depth=True),
     dict(type='MultiViewResizePad', img_scale=img_scale),
-    dict(type='VolumeOrigin', z_center=1.6),
+    dict(type='VolumeOrigin', z_center=1.6, center='views'),
     dict(type='PackMultiViewInputs'),
 ]
 train_dataloader = dict(dataset=dict(pipeline=train_pipeline))

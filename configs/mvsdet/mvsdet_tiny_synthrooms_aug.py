@@ -10,7 +10,7 @@ train_pipeline = [
     dict(type='MultiViewHorizontalFlip', prob=0.5),
     dict(type='MultiViewGlobalRotation', mode='quarter', prob=1.0),
     dict(type='MultiViewResizePad', img_scale=img_scale, target_scale=(60, 80)),
-    dict(type='VolumeOrigin', z_center=1.6, random_shift=(0.3, 0.3, 0.0)),
+    dict(type='VolumeOrigin', z_center=1.6, random_shift=(0.3, 0.3, 0.0), center='views'),
     dict(type='PackMultiViewInputs'),
 ]
 train_dataloader = dict(dataset=dict(pipeline=train_pipeline))

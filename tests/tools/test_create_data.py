@@ -20,6 +20,7 @@ def test_synthrooms_cli_oriented(tmp_path):
     with open(tmp_path / 'synthrooms_infos_val.pkl', 'rb') as f:
         info = pickle.load(f)
     assert info['metainfo']['classes'][-1] == 'sofa' and info['metainfo']['with_yaw']
+    assert info['metainfo']['style'] == 'v2'  # the benchmark's style is the default
     s = info['data_list'][1]
     assert s['image_shape'] == [60, 80] and all(len(i['bbox_3d']) == 7 for i in s['instances'])
     assert not list(tmp_path.glob('posed_images/.tmp-*'))  # nothing half-written left behind

@@ -25,12 +25,12 @@ interrupted one from its last checkpoint, ending with the weights of an uninterr
 figures. ``--resume --retrain SEED ...`` trains recorded seeds again, for a run whose final
 checkpoint is gone before its test splits were scored; the new figures replace the recorded ones.
 
-``--style v2`` runs on a SynthRooms v2 data root (its missing train and val splits are generated
-with v2's seeds; a root or suite JSON of the other style is refused). ``--jobs 2`` trains two
-runs side by side, each with half the cores (more throughput on a 2-core CPU); their rows carry
-``side_by_side``, because their speed figures were measured beside another run.
-``--volume-center views`` centres every run's voxel volume on what its cameras look at
-(``VolumeOrigin(center='views')``), as options recorded in each row.
+The data root holds SynthRooms of one ``--style`` (default v2; its missing train and val splits
+are generated with the style's seeds, and a root or suite JSON of the other style is refused).
+``--jobs 2`` trains two runs side by side, each with half the cores (more throughput on a 2-core
+CPU); their rows carry ``side_by_side``, because their speed figures were measured beside another
+run. ``--volume-center views|cameras`` sets every run's ``VolumeOrigin`` centre (what the cameras
+look at, the SynthRooms configs' own, or the mean camera centre), as options recorded in each row.
 
 ``--cfg-options KEY=VALUE ...`` adds settings to every run of the suite, after the run's own
 options (e.g. ``model.channels_last_3d=True`` to train the suite with a lever on); each row
@@ -402,8 +402,8 @@ DEFAULT_SPLITS = {'v1': (('train', 200, 1), ('val', 50, 2)),
 
 def volume_center_options(config, center):
     """The run options that set every loader's ``VolumeOrigin.center`` of ``config`` (none for
-    'cameras', the configs' own): ``{'<loader>.dataset.pipeline.<i>.center': center}``."""
-    if center == 'cameras':
+    ``center=None``: the config's own): ``{'<loader>.dataset.pipeline.<i>.center': center}``."""
+    if center is None:
         return {}
     from mmengine.config import Config
     cfg = Config.fromfile(osp.join(ROOT, config))
@@ -420,7 +420,7 @@ def volume_center_options(config, center):
     return out
 
 
-def _ensure_data(data_root, quick, style='v1'):
+def _ensure_data(data_root, quick, style='v2'):
     """Generate the style's missing default splits; refuse splits of another style."""
     import pickle
 
@@ -514,7 +514,7 @@ def _main(argv):
     p.add_argument('--suite', choices=sorted(SUITES), default='main')
     p.add_argument('--iters', type=int, default=None,
                    help='iterations per run (default 3000, the converged schedule)')
-    p.add_argument('--data-root', default=osp.join(ROOT, 'data/synthrooms'))
+    p.add_argument('--data-root', default=osp.join(ROOT, 'data/synthrooms_v2'))
     p.add_argument('--out-dir', default=osp.join(ROOT, 'results'))
     p.add_argument('--work-dir', default=osp.join(ROOT, 'work_dirs/benchmark'))
     p.add_argument('--seed', type=int, default=0)
@@ -547,13 +547,14 @@ def _main(argv):
     p.add_argument('--score-as', choices=SCORED_SPLITS, default='test',
                    help='with --score-test: the key the figures go under (ood_test: the '
                    'out-of-distribution test split)')
-    p.add_argument('--style', choices=['v1', 'v2'], default='v1',
+    p.add_argument('--style', choices=['v1', 'v2'], default='v2',
                    help='the SynthRooms style of --data-root: missing default splits are '
                         'generated in it (v1: train seed 1, val seed 2; v2: seeds 101, 102), and '
                         'a data root or suite JSON of the other style is refused')
-    p.add_argument('--volume-center', choices=['cameras', 'views'], default='cameras',
-                   help="VolumeOrigin's centre in every run (views: what the cameras look at, "
-                        'for scans made from one side of a room); recorded in each row\'s options')
+    p.add_argument('--volume-center', choices=['cameras', 'views'], default=None,
+                   help="VolumeOrigin's centre in every run, recorded in each row's options "
+                        "(default: the configs' own, views: what the cameras look at; cameras: "
+                        'the mean camera centre)')
     p.add_argument('--jobs', type=int, default=1,
                    help='train this many runs side by side, each with its share of the cores '
                         '(two 1-thread runs gave 1.23x the throughput of one 2-thread run: '

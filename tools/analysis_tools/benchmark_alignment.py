@@ -1,7 +1,7 @@
 """How well ``tools/infer.py --align auto`` recovers the detection frame, and what that costs the
 boxes: val scenes written as transforms.json in randomly moved worlds.
 
-    python tools/analysis_tools/benchmark_alignment.py [CONFIG CKPT] [--data-root data/synthrooms]
+    python tools/analysis_tools/benchmark_alignment.py [CONFIG CKPT] [--data-root data/synthrooms_v2]
         [--ann-file synthrooms_infos_val.pkl] [--scenes 10] [--max-tilt 5] [--seed 0]
         [--ref-thr 0.3] [--out results/infer_alignment_val.json]
 
@@ -29,7 +29,7 @@ def main(argv=None):
                                                          'mvsdet_tiny_synthrooms.py'))
     p.add_argument('checkpoint', nargs='?', default=osp.join(ROOT, 'checkpoints/'
                                                              'mvsdet_tiny_synthrooms.pth'))
-    p.add_argument('--data-root', default=osp.join(ROOT, 'data/synthrooms'))
+    p.add_argument('--data-root', default=osp.join(ROOT, 'data/synthrooms_v2'))
     p.add_argument('--ann-file', default='synthrooms_infos_val.pkl')
     p.add_argument('--scenes', type=int, default=10)
     p.add_argument('--max-tilt', type=float, default=5.0)

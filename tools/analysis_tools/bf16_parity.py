@@ -41,7 +41,7 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument('config')
     p.add_argument('checkpoint')
-    p.add_argument('--data-root', default=osp.join(ROOT, 'data/synthrooms'))
+    p.add_argument('--data-root', default=osp.join(ROOT, 'data/synthrooms_v2'))
     p.add_argument('--ann-file', default='synthrooms_infos_val.pkl')
     p.add_argument('--scenes', type=int, default=2)
     p.add_argument('--out', help='append one JSON line per scene and variant')

@@ -1,6 +1,6 @@
 """Why does MVSNeck's depth learn so little? Measures, on val scenes, what limits plane sweeping.
 
-    python tools/analysis_tools/diagnose_depth.py CONFIG [CKPT] [--data-root data/synthrooms] [--scenes 10]
+    python tools/analysis_tools/diagnose_depth.py CONFIG [CKPT] [--data-root data/synthrooms_v2] [--scenes 10]
                                    [--match-size HxW] [--neighbors S | --neighbor-ranks R1,R2]
                                    [--depth-bins 1,2,3,4,5]
 
@@ -113,7 +113,7 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument('config')
     p.add_argument('checkpoint', nargs='?')
-    p.add_argument('--data-root', default=osp.join(ROOT, 'data/synthrooms'))
+    p.add_argument('--data-root', default=osp.join(ROOT, 'data/synthrooms_v2'))
     p.add_argument('--ann-file', default='synthrooms_infos_val.pkl')
     p.add_argument('--scenes', type=int, default=10)
     p.add_argument('--match-size', default=None,

@@ -1,7 +1,7 @@
 """Does a lifting put its weight where the surfaces are? Measures, on val scenes, how well the
 per-voxel weight of a detector's back-projector separates surface voxels from empty space.
 
-    python tools/analysis_tools/diagnose_lifting.py CONFIG CKPT [--data-root data/synthrooms] [--scenes 5]
+    python tools/analysis_tools/diagnose_lifting.py CONFIG CKPT [--data-root data/synthrooms_v2] [--scenes 5]
                                      [--ann-file synthrooms_infos_val.pkl]
                                      [--surface-tol 0.2] [--free-margin 0.3]
                                      [--cfg-options KEY=VALUE ...]
@@ -157,7 +157,7 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument('config')
     p.add_argument('checkpoint')
-    p.add_argument('--data-root', default=osp.join(ROOT, 'data/synthrooms'))
+    p.add_argument('--data-root', default=osp.join(ROOT, 'data/synthrooms_v2'))
     p.add_argument('--ann-file', default='synthrooms_infos_val.pkl')
     p.add_argument('--scenes', type=int, default=5)
     p.add_argument('--surface-tol', type=float, default=0.2,

@@ -1,7 +1,7 @@
 """The suite runner's throughput: one training process on T threads against T one-thread
 processes side by side on the same cores (what running T seeds at once would give).
 
-    python tools/analysis_tools/profile_threads.py [CONFIG] [--data-root data/synthrooms]
+    python tools/analysis_tools/profile_threads.py [CONFIG] [--data-root data/synthrooms_v2]
         [--threads 2] [--batches 4] [--out FILE.json] [--work-dir DIR]
 
 Runs ``profile_train_iter.py`` first alone with ``--threads T``, then T copies with
@@ -32,7 +32,7 @@ def _last_json(out: str, what: str) -> dict:
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument('config', nargs='?', default='configs/mvsdet/mvsdet_tiny_synthrooms.py')
-    p.add_argument('--data-root', default=osp.join(ROOT, 'data/synthrooms'))
+    p.add_argument('--data-root', default=osp.join(ROOT, 'data/synthrooms_v2'))
     p.add_argument('--threads', type=int, default=2)
     p.add_argument('--batches', type=int, default=4)
     p.add_argument('--work-dir', default=osp.join(ROOT, 'work_dirs', 'profile_threads'))

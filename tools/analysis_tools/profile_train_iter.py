@@ -2,7 +2,7 @@
 backward and the optimizer step, on fixed batches of the train split; and, with ``--variant``,
 how several settings of the same config compare, measured side by side in one process.
 
-    python tools/analysis_tools/profile_train_iter.py [CONFIG] [--data-root data/synthrooms]
+    python tools/analysis_tools/profile_train_iter.py [CONFIG] [--data-root data/synthrooms_v2]
         [--batches 5] [--repeats 2] [--threads 2] [--ops N] [--ceiling] [--work-dir DIR]
         [--cfg-options k=v ...] [--variant NAME [k=v ...]] ... [--record FILE --name NAME]
 
@@ -206,7 +206,7 @@ def _record(path, name, line):
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument('config', nargs='?', default='configs/mvsdet/mvsdet_tiny_synthrooms.py')
-    p.add_argument('--data-root', default=osp.join(ROOT, 'data/synthrooms'))
+    p.add_argument('--data-root', default=osp.join(ROOT, 'data/synthrooms_v2'))
     p.add_argument('--batches', type=int, default=5, help='timed batches (after one warm-up)')
     p.add_argument('--repeats', type=int, default=2, help='passes over the timed batches')
     p.add_argument('--threads', type=int, default=2)

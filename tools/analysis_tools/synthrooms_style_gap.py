@@ -1,9 +1,9 @@
-"""How far each SynthRooms v2 addition moves the rooms from what a v1-trained model knows.
+"""How far each SynthRooms v2 addition, alone, moves the released checkpoints' figures.
 
 For each row, a split of the same seed is generated with one style (v1; v2 with a single addition
 on; all of v2; ood) and the released checkpoints are scored on it with ``tools/test.py``. The
-drop from the v1 row is how much that addition changes what the model sees; depth figures say
-whether the drop is in the depth or after it.
+change from the v1 row is how much that addition changes what the model sees; depth figures say
+whether it is in the depth or after it. Each row records the sha256 of the checkpoint it scored.
 
     python tools/analysis_tools/synthrooms_style_gap.py [--releases mvsdet imvoxelnet nerfdet]
         [--num-scenes 20] [--views-per-scene 50] [--seed 12] [--data-root data/synthrooms_gap]
@@ -63,9 +63,9 @@ def main(argv=None):
     p.add_argument('--sealed-root', help='also score the sealed test splits of this data root '
                    f'(rows {", ".join(SEALED)}; their info files must exist)')
     p.add_argument('--rows', nargs='+', help='only these rows (default: all)')
-    p.add_argument('--origin', choices=['cameras', 'views'], default='cameras',
-                   help="the test pipeline's VolumeOrigin centre (the releases' configs: cameras); "
-                        'views rows are keyed <release>@views/<row>')
+    p.add_argument('--origin', choices=['cameras', 'views'], default=None,
+                   help="the test pipeline's VolumeOrigin centre (default: the release config's "
+                        'own); such rows are keyed <release>@<origin>/<row>')
     p.add_argument('--table-only', action='store_true',
                    help='run nothing: write the Markdown of --out from its JSON')
     a = p.parse_args(argv)
@@ -88,16 +88,21 @@ def main(argv=None):
     # every invocation that added rows (each row also keeps its own tools/test.py command)
     out['commands'] = list(dict.fromkeys(out.get('commands', []) + [command]))
     out.pop('command', None)
-    out.update(note='released checkpoints (trained on v1) scored with tools/test.py on splits '
-                    'of one seed, one style each; v2_only_<item> turns on that v2 addition '
-                    'alone, the others as in v1; v2_test and ood_test are the sealed test '
-                    'splits of the v2 suite')
+    out.update(note='released checkpoints (the sha256 in each row) scored with tools/test.py on '
+                    'splits of one seed, one style each; v2_only_<item> turns on that v2 '
+                    'addition alone, the others as in v1; v2_test and ood_test are the sealed '
+                    'test splits of the v2 suite')
     todo = rows() + ([(n, st, None) for n, (st, _) in SEALED.items()] if a.sealed_root else [])
     known = [r[0] for r in todo]
     if a.rows and set(a.rows) - set(known):
         p.error(f'--rows {sorted(set(a.rows) - set(known))}: expected rows among {known} '
                 '(the sealed ones need --sealed-root)')
     todo = [r for r in todo if not a.rows or r[0] in a.rows]
+    missing = [RELEASES[rel][1] for rel in a.releases
+               if not osp.isfile(osp.join(ROOT, RELEASES[rel][1]))]
+    if missing:
+        raise SystemExit(f'[style-gap] --releases: no checkpoint file {", ".join(missing)}')
+    shas = {rel: file_sha256(osp.join(ROOT, RELEASES[rel][1])) for rel in a.releases}
     for name, style, items in todo:
         split = SEALED[name][1] if name in SEALED else f'gap_{name}'
         ann_file = f'synthrooms_infos_{split}.pkl'
@@ -120,16 +125,18 @@ def main(argv=None):
                              style=style, items=items)
         for rel in a.releases:
             config, ckpt = RELEASES[rel]
-            tag = rel if a.origin == 'cameras' else f'{rel}@{a.origin}'
+            tag = rel if a.origin is None else f'{rel}@{a.origin}'
             key = f'{tag}/{name}'
             test_options = {k: v for k, v in bench.volume_center_options(config, a.origin).items()
                             if k.startswith('test_dataloader.')}
-            if out['rows'].get(key, {}).get('options') == dict(options, **test_options):
+            # a row is kept while its split, test options and checkpoint are the same
+            row_options = dict(options, **test_options, checkpoint_sha256=shas[rel])
+            if out['rows'].get(key, {}).get('options') == row_options:
                 continue
             m = score_test(config, test_options, data_root, osp.join(ROOT, ckpt),
                            options['ann_file'], osp.join(a.data_root, 'work', key.replace('/', '_')),
                            per_class=True)
-            out['rows'][key] = dict(release=tag, row=name, options=dict(options, **test_options),
+            out['rows'][key] = dict(release=tag, row=name, options=row_options,
                                     checkpoint=ckpt, config=config, **m)
             out['git_rev'] = git_revision()
             atomic_write_bytes(a.out, (json.dumps(out, indent=1) + '\n').encode())

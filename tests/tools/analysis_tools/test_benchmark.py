@@ -504,9 +504,10 @@ def test_style_guards_the_data_root_and_the_resumed_suite(tmp_path):
     out = tmp_path / 'out'
     out.mkdir()
     (out / 'synthrooms_main.json').write_text(json.dumps(dict(iters=3000, methods={})))
-    with pytest.raises(SystemExit, match='holds SynthRooms v1 runs, this call gives --style v2'):
-        bench.main(['--suite', 'main', '--data-root', root, '--out-dir', str(out), '--resume',
-                    '--style', 'v2'])
+    for style in (['--style', 'v2'], []):  # v2 is the default
+        with pytest.raises(SystemExit, match='holds SynthRooms v1 runs, this call gives --style v2'):
+            bench.main(['--suite', 'main', '--data-root', root, '--out-dir', str(out), '--resume',
+                        *style])
 
 
 def test_jobs_train_side_by_side_with_a_share_of_the_cores(tmp_path, monkeypatch):
@@ -556,20 +557,22 @@ def test_jobs_train_side_by_side_with_a_share_of_the_cores(tmp_path, monkeypatch
 
 
 def test_volume_center_options_reach_every_loader():
-    """--volume-center views: one recorded option per loader, which merged into the config
-    sets exactly the VolumeOrigin transforms' centre (the aug config has more transforms)."""
+    """--volume-center cameras|views: one recorded option per loader, which merged into the
+    config sets exactly the VolumeOrigin transforms' centre (the aug config has more transforms);
+    without the flag, no option: the config's own centre."""
     from mmengine.config import Config
     benchmark = load_tool('analysis_tools/benchmark.py')
-    assert benchmark.volume_center_options('configs/mvsdet/mvsdet_tiny_synthrooms.py', 'cameras') == {}
+    assert benchmark.volume_center_options('configs/mvsdet/mvsdet_tiny_synthrooms.py', None) == {}
     for config in ('configs/mvsdet/mvsdet_tiny_synthrooms.py', 'configs/mvsdet/mvsdet_tiny_synthrooms_aug.py',
                    'configs/imvoxelnet/imvoxelnet_tiny_synthrooms.py'):
-        opts = benchmark.volume_center_options(config, 'views')
-        assert len(opts) == 3 and set(opts.values()) == {'views'}
-        cfg = Config.fromfile(osp.join(ROOT, config))
-        cfg.merge_from_dict(opts)
-        for loader in ('train_dataloader', 'val_dataloader', 'test_dataloader'):
-            ts = [t for t in cfg[loader].dataset.pipeline if t['type'] == 'VolumeOrigin']
-            assert [t.get('center') for t in ts] == ['views']
+        for center in ('cameras', 'views'):
+            opts = benchmark.volume_center_options(config, center)
+            assert len(opts) == 3 and set(opts.values()) == {center}
+            cfg = Config.fromfile(osp.join(ROOT, config))
+            cfg.merge_from_dict(opts)
+            for loader in ('train_dataloader', 'val_dataloader', 'test_dataloader'):
+                ts = [t for t in cfg[loader].dataset.pipeline if t['type'] == 'VolumeOrigin']
+                assert [t.get('center') for t in ts] == [center]
 
 
 def test_a_second_writer_of_a_suite_json_is_refused(tmp_path):

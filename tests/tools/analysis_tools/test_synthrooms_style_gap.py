@@ -56,6 +56,9 @@ def test_sealed_rows_score_the_suites_test_splits_without_generating(tmp_path, m
     bench = types.SimpleNamespace(score_test=score_test,
                                   volume_center_options=lambda config, origin: {})
     monkeypatch.setattr(gap, '_benchmark', lambda: bench)
+    ckpt = tmp_path / 'release.pth'  # stands for the released file: only its bytes are read
+    ckpt.write_bytes(b'release 1')
+    monkeypatch.setitem(gap.RELEASES, 'mvsdet', (gap.RELEASES['mvsdet'][0], str(ckpt)))
     import mvsdet.data_tools.synthrooms as synthrooms
     monkeypatch.setattr(synthrooms, 'create_split', lambda *a, **k: pytest.fail('generated'))
     assert gap.main(argv) == 0
@@ -67,7 +70,10 @@ def test_sealed_rows_score_the_suites_test_splits_without_generating(tmp_path, m
     from mvsdet.engine.provenance import file_sha256
     assert rows['mvsdet/ood_test']['options']['ann_sha256'] == file_sha256(
         str(sealed / 'synthrooms_infos_ood_test.pkl'))
+    assert rows['mvsdet/ood_test']['options']['checkpoint_sha256'] == file_sha256(str(ckpt))
     assert rows['mvsdet/v2_test']['mAP_0.25'] == 0.5
     assert gap.main(argv) == 0 and len(calls) == 2  # same options: kept, not scored again
+    ckpt.write_bytes(b'release 2')  # a new release: both rows scored again
+    assert gap.main(argv) == 0 and len(calls) == 4
     (sealed / 'synthrooms_infos_test.pkl').write_bytes(b'regenerated')
     assert gap.main(argv) == 0 and calls[-1][1] == 'synthrooms_infos_test.pkl'
