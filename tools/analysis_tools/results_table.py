@@ -83,7 +83,9 @@ def rows(main: dict, bound: dict = None, items=None):
         if 'test' not in r or 'same_run_as' in r:
             continue
         seeds = [s['seed'] for s in r.get('seeds', [r])]
-        cells = [_cell(r['test'], r, 'mAP_0.25', '{:.3f}'), _cell(r['test'], r, 'mAP_0.50', '{:.3f}')]
+        sd = len(seeds) > 1  # one seed has no spread (the suite records a std of 0 for it)
+        cells = [_cell(r['test'], r, 'mAP_0.25', '{:.3f}', sd),
+                 _cell(r['test'], r, 'mAP_0.50', '{:.3f}', sd)]
         if (r.get('options') or {}).get('model.proposals_from_gt_depth'):
             # it places features at the GT depth: the neck's own depth is not what it uses
             cells += ['-', '-']
@@ -96,14 +98,14 @@ def rows(main: dict, bound: dict = None, items=None):
             cells += [_cell(r['test'], r, 'depth_rmse', '{:.3f}', sd=False),
                       _cell({'r': ratio.get('test')}, {'r': ratio.get('val')}, 'r', '{:.2f}',
                             sd=False)]
-        out.append((name, label, seeds, cells + _ood_cells(r)))
+        out.append((name, label, seeds, cells + _ood_cells(r, sd)))
     return out
 
 
-def _ood_cells(r):
-    """The out-of-distribution test split's cells: mAP@0.25 and @0.5 (means +- std), the ratio
-    of its mAP@0.25 to test's, and its depth RMSE over its own per-scene constant; [] for a
-    row never scored there."""
+def _ood_cells(r, sd=True):
+    """The out-of-distribution test split's cells: mAP@0.25 and @0.5 (means, +- std with
+    ``sd``), the ratio of its mAP@0.25 to test's, and its depth RMSE over its own per-scene
+    constant; [] for a row never scored there."""
     if 'ood_test' not in r:
         return []
     o, t = r['ood_test'], r['test']
@@ -113,7 +115,7 @@ def _ood_cells(r):
     if (not (r.get('options') or {}).get('model.proposals_from_gt_depth')
             and o.get('depth_rmse') is not None and o.get('depth_rmse_scene_constant')):
         depth = o['depth_rmse'] / o['depth_rmse_scene_constant']
-    return [_cell(o, {}, 'mAP_0.25', '{:.3f}'), _cell(o, {}, 'mAP_0.50', '{:.3f}'),
+    return [_cell(o, {}, 'mAP_0.25', '{:.3f}', sd), _cell(o, {}, 'mAP_0.50', '{:.3f}', sd),
             _cell({'r': ratio}, {}, 'r', '{:.2f}', sd=False),
             _cell({'r': depth}, {}, 'r', '{:.2f}', sd=False)]
 

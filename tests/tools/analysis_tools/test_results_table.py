@@ -56,6 +56,12 @@ def test_ood_columns_are_the_ood_figures_over_their_own_references():
     assert mv[5:] == ['0.400 ± 0.020', '0.200', f'{0.4 / 0.5:.2f}', f'{0.6 / 1.2:.2f}']
     assert [c.strip() for c in lines[3].split('|')[-5:-1]] == ['-'] * 4  # never scored there
     assert all(ln.count('|') == lines[0].count('|') for ln in lines[:4])
+    # one seed has no spread: its recorded std of 0 is not printed as one
+    one = dict(_row('mvsdet', {'mAP_0.25': 0.5}, dict(test, **{'mAP_0.25_std': 0.0}), seeds=(0,)),
+               ood_test=ood)
+    cells = [c.strip() for c in rt.table(dict(methods={'mvsdet': one}, references={}))
+             .splitlines()[2].split('|')[3:-1]]
+    assert cells[:2] == ['1', '0.500 (0.500)'] and cells[5] == '0.400'
     # without any ood figures the table keeps its columns
     del main['methods']['mvsdet']['ood_test']
     assert 'ood' not in rt.table(main)
