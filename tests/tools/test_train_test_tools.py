@@ -64,3 +64,28 @@ def test_published_checkpoint_tests_as_the_original(tmp_path):
                        capture_output=True, text=True, cwd=ROOT, env=env)
     assert r.returncode == 2 and 'above --max-mb' in r.stderr
     assert not osp.exists(tmp_path / 'big.pth')
+    # --suite: the scores are the run's recorded figures for that seed, nothing typed in
+    suite = tmp_path / 'synthrooms_main.json'
+    seed1 = dict(seed=1, iters=3, options={'k': 1}, **{'mAP_0.25': 0.3, 'mAP_0.50': 0.1},
+                 test={'mAP_0.25': 0.2, 'ann_file': 't.pkl', 'command': 'python tools/test.py x',
+                       'mAP_0.25_per_class_left_out': 1.0},
+                 ood_test={'mAP_0.25': 0.1})
+    seed0 = dict(seed1, seed=0, **{'mAP_0.25': 0.9})
+    suite.write_text(json.dumps(dict(style='v2', data_root='data/x', iters=3, methods=dict(
+        toy=dict(seeds=[seed0, seed1])))))
+    dst2 = str(tmp_path / 'release' / 'toy2.pth')
+    _run('misc/publish_checkpoint.py', src, dst2, '--config', CFG, '--suite', str(suite),
+         '--run', 'toy', '--seed', '1')
+    sc = torch.load(dst2, weights_only=False)['meta']['scores']
+    assert sc['run'] == 'toy' and sc['seed'] == 1 and sc['style'] == 'v2' and sc['iters'] == 3
+    assert sc['val'] == {'mAP_0.25': 0.3, 'mAP_0.50': 0.1} and sc['options'] == {'k': 1}
+    assert sc['test'] == {'mAP_0.25': 0.2, 'ann_file': 't.pkl', 'command': 'python tools/test.py x'}
+    assert sc['ood_test'] == {'mAP_0.25': 0.1}
+    tool = osp.join(ROOT, 'tools', 'misc', 'publish_checkpoint.py')
+    for extra, msg in ((['--seed', '2'], 'has no seed 2'),
+                       (['--seed', '1', '--scores', str(scores)], 'without --scores')):
+        r = subprocess.run([sys.executable, tool, src, str(tmp_path / 'bad.pth'), '--config', CFG,
+                            '--suite', str(suite), '--run', 'toy', *extra],
+                           capture_output=True, text=True, cwd=ROOT, env=env)
+        assert r.returncode == 2 and msg in r.stderr, r.stderr
+        assert not osp.exists(tmp_path / 'bad.pth')
