@@ -132,18 +132,35 @@ def test_results_rows_record_the_options_that_rebuild_them(stem):
     """Each row of a results file records its config and its complete cfg-options (per seed
     too), and those rebuild exactly the model the benchmark's row of that name trains: nothing
     is merged in behind the file's back."""
+    import argparse
+    import shlex
+
+    from mmengine.config import DictAction
     benchmark = load_tool('analysis_tools/benchmark.py')
-    out = json.loads(open(osp.join(ROOT, 'results', stem + '.json')).read())
+    path = osp.join(ROOT, 'results', stem + '.json')
+    if stem != 'synthrooms_main' and not osp.exists(path):
+        pytest.skip(f'no {stem}.json in results/')
+    out = json.loads(open(path).read())
     suite = {n: (c, o) for n, c, o in benchmark.SUITES[out['suite']]}
     rows = {n: r for n, r in out['methods'].items() if 'same_run_as' not in r}
     assert rows
+
+    def call_options(config, command):
+        # what the training call added to every row, as benchmark.py parses it
+        args = argparse.ArgumentParser(add_help=False)
+        args.add_argument('--volume-center')
+        args.add_argument('--cfg-options', nargs='+', action=DictAction, default={})
+        a, _ = args.parse_known_args(shlex.split(command)[2:])
+        return {**a.cfg_options, **benchmark.volume_center_options(config, a.volume_center)}
     for name, r in rows.items():
         assert name in suite, f'{stem}.json: row {name} is no row of the {out["suite"]} suite'
         config, options = suite[name]
-        assert r['config'] == config and r['options'] == options, name
+        assert r['config'] == config, name
         for s in r.get('seeds', [r]):
-            assert s['config'] == config and s['options'] == options, (name, s['seed'])
-        assert _merged(r['config'], r['options']) == _merged(config, options)
+            want = {**options, **call_options(config, s.get('command', out['command']))}
+            assert s['config'] == config and s['options'] == want, (name, s['seed'])
+        assert r['options'] == want, name
+        assert _merged(r['config'], r['options']) == _merged(config, want)
 
 
 def test_partial_header_names_the_runs_never_trained(tmp_path):
