@@ -522,7 +522,8 @@ def test_style_guards_the_data_root_and_the_resumed_suite(tmp_path):
     out.mkdir()
     (out / 'synthrooms_main.json').write_text(json.dumps(dict(iters=3000, methods={})))
     for style in (['--style', 'v2'], []):  # v2 is the default
-        with pytest.raises(SystemExit, match='holds SynthRooms v1 runs, this call gives --style v2'):
+        with pytest.raises(SystemExit, match='holds SynthRooms v1 runs, this call gives '
+                                              '--style v2'):
             bench.main(['--suite', 'main', '--data-root', root, '--out-dir', str(out), '--resume',
                         *style])
 
