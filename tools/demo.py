@@ -1,14 +1,15 @@
 """`make demo`: the project's main job on the embedded SynthRooms benchmark, end to end.
 
 Generates a small SynthRooms train/val split (``--style``, default v2, the benchmark's; reused
-when present), checks it (statistics, the
-multi-view depth consistency of its depth maps, pictures of its GT boxes). Then the released
-checkpoints in checkpoints/ (those present): the MVSDet-tiny release is evaluated on that val
-split (seed 2; the releases were trained on the seed-1 train split) and its detections drawn, and
-every release present predicts the same val scene side by side in one picture. Then it trains MVSDet-tiny
+when present) and checks it: statistics, the multi-view depth consistency of its depth maps,
+pictures of its GT boxes. Then the released checkpoints in checkpoints/ (those present): the
+MVSDet-tiny release is evaluated on that val split (seed 2; the releases were trained on the
+benchmark's train split, seed 101) and its detections drawn, and every release present predicts
+the same val scene side by side in one picture. Then it trains MVSDet-tiny
 (configs/mvsdet/mvsdet_tiny_synthrooms.py) for a short CPU budget with mmengine's Runner,
-evaluates it with MultiViewIndoorMetric (mmdet3d's IndoorMetric, means over the classes in the GT) and our DepthMetric, prints the measured table and
-writes prediction pictures. Every number printed is computed in this run.
+evaluates it with MultiViewIndoorMetric (mmdet3d's IndoorMetric, means over the classes in the
+GT) and our DepthMetric, prints the measured table and writes prediction pictures. Every number
+printed is computed in this run.
 """
 import argparse
 import copy
