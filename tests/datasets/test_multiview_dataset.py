@@ -49,8 +49,9 @@ def test_train_sample_shapes_and_frames(tiny_split):
     idx = s.metainfo['view_idx']
     expect = np.array(scene['axis_align_matrix']) @ np.array(scene['cam2world'])[idx]
     np.testing.assert_allclose(x['cam2world'].numpy(), expect, atol=1e-5)
-    # the volume origin follows the cameras; training shifts it within the configured range
-    centre = expect[:, :2, 3].mean(0)
+    # the volume origin is what the cameras look at (the config's center='views': 2 m along
+    # each optical axis); training shifts it within the configured range
+    centre = (expect[:, :2, 3] + 2.0 * expect[:, :2, 2]).mean(0)
     assert np.all(np.abs(s.metainfo['origin'][:2] - centre) <= 0.3 + 1e-5)
 
 
