@@ -55,9 +55,10 @@ def depth_consistency(x):
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument('--out', default=osp.join(ROOT, 'demo_out'))
-    p.add_argument('--train-scenes', type=int, default=40)
+    p.add_argument('--train-scenes', type=int, default=30)
     p.add_argument('--val-scenes', type=int, default=10)
-    p.add_argument('--views', type=int, default=20)
+    p.add_argument('--views', type=int, default=16,
+                   help='views per generated scene (the tiny config trains on 12 + 2 targets)')
     p.add_argument('--epochs', type=int, default=5, help='training epochs over the train split')
     p.add_argument('--style', choices=['v1', 'v2', 'ood'], default='v2',
                    help='the SynthRooms style of the generated splits (docs/data.md)')
