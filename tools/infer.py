@@ -1,6 +1,6 @@
 """Detect objects in your own posed capture: no info file, no labels.
 
-    python tools/infer.py CONFIG CHECKPOINT INPUT --out-dir DIR [--score-thr 0.2] [--views N]
+    python tools/infer.py CONFIG CHECKPOINT INPUT --out-dir DIR [--score-thr 0.1] [--views N]
                           [--align auto|none|FILE] [--scale S] [--device cpu|cuda]
 
 INPUT is a posed-images folder (<frame>.jpg, <frame>.txt camera-to-world, intrinsic.txt or
@@ -23,7 +23,8 @@ def parse_args(argv=None):
     p.add_argument('input',
                    help='a posed-images folder, a transforms.json or an ARKitScenes video folder')
     p.add_argument('--out-dir', required=True)
-    p.add_argument('--score-thr', type=float, default=0.2)
+    p.add_argument('--score-thr', type=float, default=0.1,
+                   help='boxes above this score are written (after the NMS)')
     p.add_argument('--views', type=int, default=None,
                    help="frames used, evenly over the capture (default: the config's test count)")
     p.add_argument('--align', default='auto', help='auto, none, or a file with a 4x4 matrix')

@@ -302,7 +302,7 @@ def _view_tiles(x, b, classes, views):
     return tiles
 
 
-def compare_scene(models, scene_id, path, score_thr=0.3, n_views=3):
+def compare_scene(models, scene_id, path, score_thr=0.1, n_views=3):
     """One picture, one row per model: its predictions (thick, class and score) and the GT
     (thin) on the same ``n_views`` views of ``scene_id``. models: {name: (model, dataset)}.
     -> {name: number of boxes drawn}."""
@@ -319,7 +319,7 @@ def compare_scene(models, scene_id, path, score_thr=0.3, n_views=3):
     return counts
 
 
-def visualize_scene(model, ds, scene_id, out_dir, score_thr=0.3, n_views=4):
+def visualize_scene(model, ds, scene_id, out_dir, score_thr=0.1, n_views=4):
     """Writes <scene>_views.png, <scene>_bev.png and <scene>_depth.png; returns their paths."""
     item, sample, b = predict_scene(model, ds, scene_id, score_thr)
     x = item['inputs']

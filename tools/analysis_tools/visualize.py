@@ -1,7 +1,7 @@
 """Pictures of one scene: predicted (class, score) and GT (class) boxes projected on views, a
 bird's-eye view with both, and GT | predicted depth | absolute error with colour bars.
 
-    python tools/analysis_tools/visualize.py CONFIG CKPT --scene ID --out DIR [--score-thr 0.3]
+    python tools/analysis_tools/visualize.py CONFIG CKPT --scene ID --out DIR [--score-thr 0.1]
                                              [--views 4] [--cfg-options k=v ...]
 """
 import argparse
@@ -16,7 +16,7 @@ def main(argv=None):
     p.add_argument('checkpoint')
     p.add_argument('--scene', required=True)
     p.add_argument('--out', required=True)
-    p.add_argument('--score-thr', type=float, default=0.3)
+    p.add_argument('--score-thr', type=float, default=0.1)
     p.add_argument('--views', type=int, default=4)
     p.add_argument('--cfg-options', nargs='+', action=DictAction)
     a = p.parse_args(argv)

@@ -131,7 +131,7 @@ def _feature_valid(sizes, pad, stride):
 
 @torch.no_grad()
 def inference_capture(model, capture, views: int = None, align='auto', scale: float = None,
-                      score_thr: float = 0.2, progress=None) -> dict:
+                      score_thr: float = 0.1, progress=None) -> dict:
     """Detect objects in a :class:`~mvsdet.apis.capture.Capture` with a model from
     :func:`init_detector`, through the config's own test pipeline.
 
