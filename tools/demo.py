@@ -1,13 +1,15 @@
 """`make demo`: the project's main job on the embedded SynthRooms benchmark, end to end.
 
-Generates a small SynthRooms train/val split (reused when present), checks it (statistics, the
-multi-view depth consistency of its depth maps, pictures of its GT boxes). Then the released
-checkpoints in checkpoints/ (those present): the MVSDet-tiny release is evaluated on that val
-split (seed 2; the releases were trained on the seed-1 train split) and its detections drawn, and
-every release present predicts the same val scene side by side in one picture. Then it trains MVSDet-tiny
+Generates a small SynthRooms train/val split (``--style``, default v2, the benchmark's; reused
+when present) and checks it: statistics, the multi-view depth consistency of its depth maps,
+pictures of its GT boxes. Then the released checkpoints in checkpoints/ (those present): the
+MVSDet-tiny release is evaluated on that val split (seed 2; the releases were trained on the
+benchmark's train split, seed 101) and its detections drawn, and every release present predicts
+the same val scene side by side in one picture. Then it trains MVSDet-tiny
 (configs/mvsdet/mvsdet_tiny_synthrooms.py) for a short CPU budget with mmengine's Runner,
-evaluates it with MultiViewIndoorMetric (mmdet3d's IndoorMetric, means over the classes in the GT) and our DepthMetric, prints the measured table and
-writes prediction pictures. Every number printed is computed in this run.
+evaluates it with MultiViewIndoorMetric (mmdet3d's IndoorMetric, means over the classes in the
+GT) and our DepthMetric, prints the measured table and writes prediction pictures. Every number
+printed is computed in this run.
 """
 import argparse
 import copy
@@ -53,15 +55,18 @@ def depth_consistency(x):
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument('--out', default=osp.join(ROOT, 'demo_out'))
-    p.add_argument('--train-scenes', type=int, default=40)
+    p.add_argument('--train-scenes', type=int, default=30)
     p.add_argument('--val-scenes', type=int, default=10)
-    p.add_argument('--views', type=int, default=20)
+    p.add_argument('--views', type=int, default=16,
+                   help='views per generated scene (the tiny config trains on 12 + 2 targets)')
     p.add_argument('--epochs', type=int, default=5, help='training epochs over the train split')
+    p.add_argument('--style', choices=['v1', 'v2', 'ood'], default='v2',
+                   help='the SynthRooms style of the generated splits (docs/data.md)')
     p.add_argument('--skip-train', action='store_true',
                    help='only the released checkpoints: no short training run')
     p.add_argument('--checkpoints', default=osp.join(ROOT, 'checkpoints'),
                    help='the folder of the released checkpoints')
-    p.add_argument('--score-thr', type=float, default=0.2, help='boxes drawn above this score')
+    p.add_argument('--score-thr', type=float, default=0.1, help='boxes drawn above this score')
     a = p.parse_args(argv)
     import cv2
     import mvsdet  # noqa: F401
@@ -73,15 +78,17 @@ def main(argv=None):
     init_default_scope('mmdet3d')
     MMLogger.get_instance('mvsdet_demo', log_level='WARNING')  # keep dataset tables out of the way
     t0 = time.time()
-    data = osp.join(a.out, 'synthrooms')
+    data = osp.join(a.out, f'synthrooms_{a.style}')
     os.makedirs(a.out, exist_ok=True)
     for split, n, seed in (('train', a.train_scenes, 1), ('val', a.val_scenes, 2)):
         info = osp.join(data, f'synthrooms_infos_{split}.pkl')
         if osp.exists(info):
             print(f'[demo] {info} exists, reusing it')
         else:
-            print(f'[demo] generating SynthRooms {split}: {n} scenes x {a.views} views (seed {seed})')
-            create_split(data, split, n, a.views, seed, 'aligned', (240, 320), workers=2)
+            print(f'[demo] generating SynthRooms {a.style} {split}: {n} scenes x {a.views} views '
+                  f'(seed {seed})')
+            create_split(data, split, n, a.views, seed, 'aligned', (240, 320), workers=2,
+                         style=a.style)
     cfg = osp.join(ROOT, 'configs/_base_/datasets/synthrooms.py')
     train = _dataset(cfg, data, 'train', False)
     val = _dataset(cfg, data, 'val', True)

@@ -132,18 +132,35 @@ def test_results_rows_record_the_options_that_rebuild_them(stem):
     """Each row of a results file records its config and its complete cfg-options (per seed
     too), and those rebuild exactly the model the benchmark's row of that name trains: nothing
     is merged in behind the file's back."""
+    import argparse
+    import shlex
+
+    from mmengine.config import DictAction
     benchmark = load_tool('analysis_tools/benchmark.py')
-    out = json.loads(open(osp.join(ROOT, 'results', stem + '.json')).read())
+    path = osp.join(ROOT, 'results', stem + '.json')
+    if stem != 'synthrooms_main' and not osp.exists(path):
+        pytest.skip(f'no {stem}.json in results/')
+    out = json.loads(open(path).read())
     suite = {n: (c, o) for n, c, o in benchmark.SUITES[out['suite']]}
     rows = {n: r for n, r in out['methods'].items() if 'same_run_as' not in r}
     assert rows
+
+    def call_options(config, command):
+        # what the training call added to every row, as benchmark.py parses it
+        args = argparse.ArgumentParser(add_help=False)
+        args.add_argument('--volume-center')
+        args.add_argument('--cfg-options', nargs='+', action=DictAction, default={})
+        a, _ = args.parse_known_args(shlex.split(command)[2:])
+        return {**a.cfg_options, **benchmark.volume_center_options(config, a.volume_center)}
     for name, r in rows.items():
         assert name in suite, f'{stem}.json: row {name} is no row of the {out["suite"]} suite'
         config, options = suite[name]
-        assert r['config'] == config and r['options'] == options, name
+        assert r['config'] == config, name
         for s in r.get('seeds', [r]):
-            assert s['config'] == config and s['options'] == options, (name, s['seed'])
-        assert _merged(r['config'], r['options']) == _merged(config, options)
+            want = {**options, **call_options(config, s.get('command', out['command']))}
+            assert s['config'] == config and s['options'] == want, (name, s['seed'])
+        assert r['options'] == want, name
+        assert _merged(r['config'], r['options']) == _merged(config, want)
 
 
 def test_partial_header_names_the_runs_never_trained(tmp_path):
@@ -504,9 +521,11 @@ def test_style_guards_the_data_root_and_the_resumed_suite(tmp_path):
     out = tmp_path / 'out'
     out.mkdir()
     (out / 'synthrooms_main.json').write_text(json.dumps(dict(iters=3000, methods={})))
-    with pytest.raises(SystemExit, match='holds SynthRooms v1 runs, this call gives --style v2'):
-        bench.main(['--suite', 'main', '--data-root', root, '--out-dir', str(out), '--resume',
-                    '--style', 'v2'])
+    for style in (['--style', 'v2'], []):  # v2 is the default
+        with pytest.raises(SystemExit, match='holds SynthRooms v1 runs, this call gives '
+                                              '--style v2'):
+            bench.main(['--suite', 'main', '--data-root', root, '--out-dir', str(out), '--resume',
+                        *style])
 
 
 def test_jobs_train_side_by_side_with_a_share_of_the_cores(tmp_path, monkeypatch):
@@ -556,20 +575,22 @@ def test_jobs_train_side_by_side_with_a_share_of_the_cores(tmp_path, monkeypatch
 
 
 def test_volume_center_options_reach_every_loader():
-    """--volume-center views: one recorded option per loader, which merged into the config
-    sets exactly the VolumeOrigin transforms' centre (the aug config has more transforms)."""
+    """--volume-center cameras|views: one recorded option per loader, which merged into the
+    config sets exactly the VolumeOrigin transforms' centre (the aug config has more transforms);
+    without the flag, no option: the config's own centre."""
     from mmengine.config import Config
     benchmark = load_tool('analysis_tools/benchmark.py')
-    assert benchmark.volume_center_options('configs/mvsdet/mvsdet_tiny_synthrooms.py', 'cameras') == {}
+    assert benchmark.volume_center_options('configs/mvsdet/mvsdet_tiny_synthrooms.py', None) == {}
     for config in ('configs/mvsdet/mvsdet_tiny_synthrooms.py', 'configs/mvsdet/mvsdet_tiny_synthrooms_aug.py',
                    'configs/imvoxelnet/imvoxelnet_tiny_synthrooms.py'):
-        opts = benchmark.volume_center_options(config, 'views')
-        assert len(opts) == 3 and set(opts.values()) == {'views'}
-        cfg = Config.fromfile(osp.join(ROOT, config))
-        cfg.merge_from_dict(opts)
-        for loader in ('train_dataloader', 'val_dataloader', 'test_dataloader'):
-            ts = [t for t in cfg[loader].dataset.pipeline if t['type'] == 'VolumeOrigin']
-            assert [t.get('center') for t in ts] == ['views']
+        for center in ('cameras', 'views'):
+            opts = benchmark.volume_center_options(config, center)
+            assert len(opts) == 3 and set(opts.values()) == {center}
+            cfg = Config.fromfile(osp.join(ROOT, config))
+            cfg.merge_from_dict(opts)
+            for loader in ('train_dataloader', 'val_dataloader', 'test_dataloader'):
+                ts = [t for t in cfg[loader].dataset.pipeline if t['type'] == 'VolumeOrigin']
+                assert [t.get('center') for t in ts] == [center]
 
 
 def test_a_second_writer_of_a_suite_json_is_refused(tmp_path):
