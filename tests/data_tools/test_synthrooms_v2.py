@@ -178,10 +178,11 @@ def test_kelvin_rgb_runs_from_warm_to_cool():
     np.testing.assert_allclose(warm, full ** 0.6, rtol=1e-12)
 
 
-def test_create_data_refuses_items_without_v2(tmp_path):
+def test_create_data_refuses_items_with_v1(tmp_path):
     cmd = [sys.executable, 'tools/create_data.py', 'synthrooms', '--out-dir', str(tmp_path),
            '--split', 'x', '--num-scenes', '1', '--views-per-scene', '2', '--seed', '0']
-    r = subprocess.run(cmd + ['--style-items', 'light'], capture_output=True, text=True)
+    r = subprocess.run(cmd + ['--style', 'v1', '--style-items', 'light'], capture_output=True,
+                       text=True)
     assert r.returncode == 2 and '--style-items needs --style v2 or ood' in r.stderr
     r = subprocess.run(cmd + ['--style', 'v2', '--style-items', 'lights'], capture_output=True, text=True)
     assert r.returncode == 2 and 'unknown items' in r.stderr
