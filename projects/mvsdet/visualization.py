@@ -11,6 +11,10 @@ import torch
 
 from . import geometry
 
+# the default score above which boxes are drawn or returned (here and by inference_capture): the
+# releases' top score per scene on make demo's val scenes is 0.11-0.30, so 0.2 or 0.3 drop most
+SCORE_THR = 0.1
+
 # corner order of mmdet3d's box corners: (x0y0z0, x0y0z1, x0y1z1, x0y1z0, x1y0z0, x1y0z1, x1y1z1, x1y1z0)
 BOX_EDGES = ((0, 1), (1, 2), (2, 3), (3, 0), (4, 5), (5, 6), (6, 7), (7, 4),
              (0, 4), (1, 5), (2, 6), (3, 7))
@@ -302,7 +306,7 @@ def _view_tiles(x, b, classes, views):
     return tiles
 
 
-def compare_scene(models, scene_id, path, score_thr=0.1, n_views=3):
+def compare_scene(models, scene_id, path, score_thr=SCORE_THR, n_views=3):
     """One picture, one row per model: its predictions (thick, class and score) and the GT
     (thin) on the same ``n_views`` views of ``scene_id``. models: {name: (model, dataset)}.
     -> {name: number of boxes drawn}."""
@@ -319,7 +323,7 @@ def compare_scene(models, scene_id, path, score_thr=0.1, n_views=3):
     return counts
 
 
-def visualize_scene(model, ds, scene_id, out_dir, score_thr=0.1, n_views=4):
+def visualize_scene(model, ds, scene_id, out_dir, score_thr=SCORE_THR, n_views=4):
     """Writes <scene>_views.png, <scene>_bev.png and <scene>_depth.png; returns their paths."""
     item, sample, b = predict_scene(model, ds, scene_id, score_thr)
     x = item['inputs']

@@ -8,6 +8,7 @@ import torch
 from mmengine.config import Config
 
 from ..geometry import is_rotation, transform_points
+from ..visualization import SCORE_THR
 
 
 def load_config(config: Union[str, Config], cfg_options: Optional[dict] = None) -> Config:
@@ -131,7 +132,7 @@ def _feature_valid(sizes, pad, stride):
 
 @torch.no_grad()
 def inference_capture(model, capture, views: int = None, align='auto', scale: float = None,
-                      score_thr: float = 0.1, progress=None) -> dict:
+                      score_thr: float = SCORE_THR, progress=None) -> dict:
     """Detect objects in a :class:`~mvsdet.apis.capture.Capture` with a model from
     :func:`init_detector`, through the config's own test pipeline.
 
