@@ -66,7 +66,8 @@ def main(argv=None):
                    help='only the released checkpoints: no short training run')
     p.add_argument('--checkpoints', default=osp.join(ROOT, 'checkpoints'),
                    help='the folder of the released checkpoints')
-    p.add_argument('--score-thr', type=float, default=0.1, help='boxes drawn above this score')
+    p.add_argument('--score-thr', type=float, default=0.1,
+                   help='boxes drawn above this score (default: %(default)s)')
     a = p.parse_args(argv)
     import cv2
     import mvsdet  # noqa: F401

@@ -13,7 +13,6 @@ input frame; FILE reads a 4x4 world -> detection-frame matrix. Writes boxes.json
 (wireframes in the input's world frame), views.png, bev.png and depth.png into DIR.
 """
 import argparse
-import sys
 
 
 def parse_args(argv=None):
@@ -24,7 +23,7 @@ def parse_args(argv=None):
                    help='a posed-images folder, a transforms.json or an ARKitScenes video folder')
     p.add_argument('--out-dir', required=True)
     p.add_argument('--score-thr', type=float, default=0.1,
-                   help='boxes above this score are written (after the NMS)')
+                   help='boxes above this score are written, after the NMS (default: %(default)s)')
     p.add_argument('--views', type=int, default=None,
                    help="frames used, evenly over the capture (default: the config's test count)")
     p.add_argument('--align', default='auto', help='auto, none, or a file with a 4x4 matrix')

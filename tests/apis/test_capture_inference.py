@@ -5,14 +5,12 @@ small, and bad captures are refused with one line naming what is wrong."""
 import json
 import os
 import os.path as osp
-import pickle
 import subprocess
 import sys
 
 import cv2
 import numpy as np
 import pytest
-import torch
 
 from mvsdet.apis import inference_capture, init_detector, load_capture
 from mvsdet.apis.alignment import alignment_errors

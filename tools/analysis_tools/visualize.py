@@ -16,7 +16,8 @@ def main(argv=None):
     p.add_argument('checkpoint')
     p.add_argument('--scene', required=True)
     p.add_argument('--out', required=True)
-    p.add_argument('--score-thr', type=float, default=0.1)
+    p.add_argument('--score-thr', type=float, default=0.1,
+                   help='boxes drawn above this score (default: %(default)s)')
     p.add_argument('--views', type=int, default=4)
     p.add_argument('--cfg-options', nargs='+', action=DictAction)
     a = p.parse_args(argv)

@@ -107,4 +107,3 @@ def timed(fn, repeats: int = 1, warmup: int = 0, device=None):
             times.append(time.perf_counter() - t)
     times.sort()
     return times[len(times) // 2], mem, out
-
